@@ -1,0 +1,98 @@
+"""Speed of the safety field (shields/field.py) for N = 3 robots, L = 8 links, n_o = 15.
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_field.py
+
+prints microseconds per call (best of several timeit repeats) of evaluate_field, the
+single pass the shield runs every control tick (F-bar, F-bar_i and the affine form of
+its rate), and of the thin wrappers, for three scenes: robots carrying the load at full
+speed (every point faster than m_h), robots slowed down around m_h with one robot still,
+and a human point 5 cm from a link. Not collected by the normal test run; with
+pytest-benchmark, ``pytest benchmarks/bench_field.py`` times the same call.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import timeit
+from collections.abc import Callable
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core, as the shield runs
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo, uninstalled
+
+import numpy as np  # noqa: E402
+
+from shields.field import evaluate_field, safety_field, safety_field_rate  # noqa: E402
+
+BASES = np.array([[0.0, 0.0], [2.0, 0.0], [1.0, 1.7]])  # platform centres, m
+LINKS = np.array([1.0, 0.8, 0.45, 0.59, 0.13, 0.65, 0.1, 0.1])  # segment lengths, m
+REPEATS, NUMBER = 7, 300
+
+
+def scene(kind: str = "moving", seed: int = 0) -> tuple[np.ndarray, ...]:
+    """Three mobile manipulators (8 segments each, arm poses random) with rigid-body
+    velocities, and a 15-point human walking past robot 0."""
+    rng = np.random.default_rng(seed)
+    n, n_seg, n_o = len(BASES), len(LINKS), 15
+    p0, p1 = np.zeros((n, n_seg, 3)), np.zeros((n, n_seg, 3))
+    for i, (x, y) in enumerate(BASES):
+        centre = np.array([x, y, 0.3])
+        p0[i, 0], p1[i, 0] = centre - [0.5, 0, 0], centre + [0.5, 0, 0]  # platform
+        p0[i, 1], p1[i, 1] = centre - [0, 0.4, 0], centre + [0, 0.4, 0]
+        tip = centre
+        for li in range(2, n_seg):  # column, arm and tool as a random chain
+            step = rng.normal(size=3) + (li == 2) * np.array([0.0, 0.0, 3.0])
+            p0[i, li], tip = tip, tip + step / np.linalg.norm(step) * LINKS[li]
+            p1[i, li] = tip
+    speed = {"moving": 1.0, "slow": 0.25, "close": 1.0}[kind]
+    v0, v1, a0, a1 = (np.zeros((n, n_seg, 3)) for _ in range(4))
+    for i in range(n):
+        v_base = speed * np.array([0.15, 0.05, 0.0]) * (1 + 0.3 * i)
+        omega, alpha = speed * rng.normal(size=3) * 0.3, rng.normal(size=3) * 0.5
+        centre = 0.5 * (p0[i, 0] + p1[i, 0])
+        for p, v, a in ((p0, v0, a0), (p1, v1, a1)):
+            r = p[i] - centre
+            v[i] = v_base + np.cross(omega, r) * (np.arange(n_seg) >= 2)[:, None]
+            a[i] = rng.normal(size=3) * 0.2 + np.cross(alpha, r)
+    if kind == "slow":
+        v0[2] = v1[2] = a0[2] = a1[2] = 0.0  # robot 2 waits
+    human = np.array([1.0, -1.2, 0.0]) + np.column_stack([
+        rng.uniform(-0.25, 0.25, n_o), rng.uniform(-0.2, 0.2, n_o), np.linspace(0.1, 1.75, n_o)])
+    if kind == "close":  # a hand 5 cm from the middle of robot 0's forearm
+        mid = 0.5 * (p0[0, 5] + p1[0, 5])
+        normal = np.cross(p1[0, 5] - p0[0, 5], [0.0, 0.0, 1.0])
+        human[8] = mid + 0.05 * normal / np.linalg.norm(normal)
+    human_v = np.array([0.0, 0.9, 0.0]) + rng.normal(size=(n_o, 3)) * 0.2
+    human_a = rng.normal(size=(n_o, 3)) * 0.5
+    return p0, p1, v0, v1, a0, a1, human, human_v, human_a
+
+
+def calls(cfg: tuple[np.ndarray, ...]) -> dict[str, Callable[[], object]]:
+    p0, p1, v0, v1, a0, a1, hp, hv, ha = cfg
+    return {
+        "evaluate_field + rate": lambda: evaluate_field(p0, p1, v0, v1, hp, hv, ha).rate(a0, a1),
+        "safety_field": lambda: safety_field(p0, p1, v0, v1, hp, hv),
+        "safety_field_rate": lambda: safety_field_rate(p0, p1, v0, v1, a0, a1, hp, hv, ha),
+    }
+
+
+def per_call_us(fn: Callable[[], object]) -> float:
+    return min(timeit.repeat(fn, number=NUMBER, repeat=REPEATS)) / NUMBER * 1e6
+
+
+def main() -> None:
+    print(f"safety field, N = 3, L = 8, n_o = 15, best of {REPEATS} x {NUMBER} calls")
+    for kind in ("moving", "slow", "close"):
+        cfg = scene(kind)
+        ev = evaluate_field(*cfg[:4], *cfg[6:])
+        timings = ", ".join(f"{name} {per_call_us(fn):6.1f} us" for name, fn in calls(cfg).items())
+        print(f"  {kind:7s} F-bar = {ev.value:7.3f}, {ev.n_nodes:5d} nodes: {timings}")
+
+
+def test_bench_evaluate_field(benchmark) -> None:  # pytest-benchmark, opt-in
+    benchmark(calls(scene("moving"))["evaluate_field + rate"])
+
+
+if __name__ == "__main__":
+    main()

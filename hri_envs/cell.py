@@ -1,0 +1,126 @@
+"""The work cell: stations, the robots' formation around the load, the default plan.
+
+Picking stations PS1, PS2 and the depositing station DS are where the load's
+centroid rests; BS1 and BS2 are the human's base stations. The layout is
+chosen so that the paper's timeline happens (DESIGN.md section 5): on its way to BS1 the
+human crosses ahead of the formation carrying PS1 -> DS (t ~ 12-17 s), and
+on its way from BS1 to BS2 ahead of the second transport PS2 -> DS
+(t ~ 50-53 s). Unshielded, the field drops to about 29 and 24 there; with the
+robots still it stays above 40 and 34, so stopping is always safe (F.1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+
+from hri_envs.errors import ConfigurationError
+from hri_envs.human import paper_schedule
+from hri_envs.task import Move
+
+STATION_NAMES = ("PS1", "PS2", "DS", "BS1", "BS2")
+
+
+def _default_stations() -> MappingProxyType:
+    return MappingProxyType(
+        {
+            "PS1": (-5.0, 3.5),
+            "PS2": (-5.0, -3.5),
+            "DS": (5.0, 0.0),
+            "BS1": (2.5, 4.4),
+            "BS2": (1.5, -4.2),
+        }
+    )
+
+
+@dataclass(frozen=True)
+class WorkCell:
+    """Geometry and timing of the cooperative transport cell (SI units, degrees for bearings).
+
+    Attributes:
+        stations: name -> (x, y) of PS1, PS2, DS, BS1, BS2.
+        load_height: height of the load centroid while held (m).
+        grasp_radius: distance of each grasp point from the load centre (m).
+        base_radius: distance of each platform centre from the load centre (m).
+        robot_bearings_deg: bearing of robot i around the load.
+        human_start: where the human stands at t = 0.
+        initial_rest, carry_time, return_time, station_rest: the plan's timing (s).
+        human_leave_start, human_arrive_bs1, human_leave_bs1, human_arrive_bs2: the
+            human's default schedule (s): it crosses the first transport's path ahead of
+            the robots on its way to BS1, and the second's on its way to BS2.
+    """
+
+    stations: MappingProxyType = field(default_factory=_default_stations)
+    load_height: float = 1.1
+    grasp_radius: float = 0.45
+    base_radius: float = 1.6
+    robot_bearings_deg: tuple[float, ...] = (90.0, 210.0, 330.0)
+    human_start: tuple[float, float] = (3.0, -2.8)
+    initial_rest: float = 3.0
+    carry_time: float = 17.0
+    return_time: float = 17.0
+    station_rest: float = 3.0
+    human_leave_start: float = 8.0
+    human_arrive_bs1: float = 17.0
+    human_leave_bs1: float = 46.5
+    human_arrive_bs2: float = 57.0
+
+    def __post_init__(self) -> None:
+        missing = [n for n in STATION_NAMES if n not in self.stations]
+        if missing:
+            raise ConfigurationError(f"work cell lacks stations {missing}")
+        for name, xy in self.stations.items():
+            if len(xy) != 2 or not np.all(np.isfinite(xy)):
+                raise ConfigurationError(f"station {name!r} must be a finite (x, y), got {xy}")
+        for name in ("carry_time", "return_time"):
+            if getattr(self, name) <= 0:
+                raise ConfigurationError(f"{name} must be positive")
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.robot_bearings_deg)
+
+    def human_schedule(self) -> list[tuple[float, float, float]]:
+        """The paper's schedule: stand, walk to BS1, wait, cross the cell to BS2."""
+        return paper_schedule(
+            self.human_start, self.station("BS1"), self.station("BS2"),
+            t_arrive_bs1=self.human_arrive_bs1, t_leave_bs1=self.human_leave_bs1,
+            t_arrive_bs2=self.human_arrive_bs2, t_start=self.human_leave_start,
+        )
+
+    def station(self, name: str) -> np.ndarray:
+        """(x, y) of a station; ConfigurationError for an unknown name."""
+        if name not in self.stations:
+            raise ConfigurationError(
+                f"unknown station {name!r}; known stations: {sorted(self.stations)}"
+            )
+        return np.asarray(self.stations[name], dtype=float)
+
+    def load_point(self, name: str) -> tuple[float, float, float]:
+        x, y = self.station(name)
+        return (float(x), float(y), self.load_height)
+
+    def plan(self) -> list[Move]:
+        """PS1 -> DS with the first load, back to PS2, PS2 -> DS with the second load."""
+        rest = self.station_rest
+        return [
+            Move(self.load_point("DS"), self.carry_time, rest, True, "PS1->DS"),
+            Move(self.load_point("PS2"), self.return_time, rest, False, "DS->PS2"),
+            Move(self.load_point("DS"), self.carry_time, rest, True, "PS2->DS"),
+        ]
+
+    def bearings(self) -> np.ndarray:
+        return np.deg2rad(np.asarray(self.robot_bearings_deg, dtype=float))
+
+    def base_positions(self, centroid_xy: np.ndarray) -> np.ndarray:
+        """Platform centres (N, 2) around a load centred at ``centroid_xy``."""
+        b = self.bearings()
+        return np.asarray(centroid_xy) + self.base_radius * np.stack([np.cos(b), np.sin(b)], 1)
+
+    def grasp_points(self, centroid: np.ndarray) -> np.ndarray:
+        """Grasp points (N, 3) on a load centred at ``centroid``."""
+        b = self.bearings()
+        offsets = self.grasp_radius * np.stack([np.cos(b), np.sin(b), np.zeros_like(b)], 1)
+        return np.asarray(centroid) + offsets

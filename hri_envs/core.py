@@ -1,0 +1,383 @@
+"""TransportCore: the simulation core shared by the Gymnasium and PettingZoo envs.
+
+One control tick (``tick``):
+
+1. the cached kinematics of the current state give the CLIK terms
+   ``qdd = a + b c_ddot + delta_u`` (eq. 10);
+2. an optional control filter (the shield) replaces the held policy action;
+3. the computed-torque inner loop tracks ``qdd`` for one control period;
+4. c, c_dot integrate exactly under constant c_ddot; the human moves;
+5. the new state's kinematics, safety field and safety metrics are computed
+   and cached for the next tick.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hri_envs.cell import WorkCell
+from hri_envs.clik import Clik, ClikGains, ClikTerms
+from hri_envs.errors import ConfigurationError, StateError
+from hri_envs.formation import initial_configuration
+from hri_envs.human import BONES, HumanState, ScriptedHuman, VelocityHuman
+from hri_envs.kinematics import KinematicsResult, forward_kinematics
+from hri_envs.robot import RobotDynamicsParams, RobotLimits
+from hri_envs.sim import BulletWorld, Capsule
+from hri_envs.task import NominalTrajectory, analytic_pose, scaled_reference, task_jacobian
+from shields.field import evaluate_field
+from shields.state import ShieldState
+
+ControlFilter = Callable[[ShieldState, float, np.ndarray], tuple[float, np.ndarray]]
+HUMAN_MODES = ("scripted", "velocity", "none")
+
+
+@dataclass(frozen=True)
+class Rates:
+    """Physics, control (CLIK + shield) and policy rates in Hz; each divides the previous."""
+
+    physics_hz: float = 1000.0
+    control_hz: float = 100.0
+    policy_hz: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ("physics_hz", "control_hz", "policy_hz"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise ConfigurationError(f"{name} must be positive, got {v}")
+        for hi, lo in (("physics_hz", "control_hz"), ("control_hz", "policy_hz")):
+            ratio = getattr(self, hi) / getattr(self, lo)
+            if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
+                raise ConfigurationError(
+                    f"{hi} / {lo} must be a whole number >= 1, got {ratio:g}"
+                )
+
+    @property
+    def physics_per_control(self) -> int:
+        return round(self.physics_hz / self.control_hz)
+
+    @property
+    def control_per_policy(self) -> int:
+        return round(self.control_hz / self.policy_hz)
+
+
+@dataclass(frozen=True)
+class SafetySpec:
+    """Safety-field parameters (paper, Sec. VI) and the violation tolerance (DESIGN.md 5)."""
+
+    field_min: float = 33.0
+    m_h: float = 0.1
+    f_min: float = 0.1
+    violation_rtol: float = 1e-6
+
+
+@dataclass(frozen=True)
+class ActionScale:
+    """Physical range of the normalised action: c_ddot in s/s^2, delta_u per joint.
+
+    c_ddot_max brakes c_dot from 1 to 0 in 0.1 s; delta_u_max are the joint
+    acceleration limits of the public 8-DOF model (m/s^2, rad/s^2).
+    """
+
+    c_ddot_max: float = 10.0
+    delta_u_max: tuple[float, ...] = (0.5, 0.5, 20.0, 20.0, 20.0, 35.0, 45.0, 45.0)
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """What one control tick did; the state fields are those at the END of the tick."""
+
+    t: float
+    c: float
+    c_dot: float
+    c_ddot: float
+    delta_u: np.ndarray
+    qdd_ref: np.ndarray
+    qdd_measured: np.ndarray
+    torques: np.ndarray
+    saturated: int
+    safety_field: float
+    safety_field_per_robot: np.ndarray
+    violation: bool
+    robot_caused_violation: bool
+    min_distance: float
+    contact: bool
+    tracking_error_pos: float
+    tracking_error_rot: float
+    filtered: bool = False
+    extras: dict = field(default_factory=dict)
+
+
+class TransportCore:
+    """Three mobile manipulators carrying loads through the cell while a human walks."""
+
+    def __init__(
+        self,
+        *,
+        cell: WorkCell | None = None,
+        rates: Rates | None = None,
+        safety: SafetySpec | None = None,
+        clik_gains: ClikGains | None = None,
+        action_scale: ActionScale | None = None,
+        limits: RobotLimits | None = None,
+        dynamics: RobotDynamicsParams | None = None,
+        human: str = "scripted",
+        human_schedule: list[tuple[float, float, float]] | None = None,
+        human_jitter: tuple[float, float] | None = None,
+        human_policy: Callable[[float, np.ndarray], np.ndarray] | None = None,
+        gui: bool = False,
+    ) -> None:
+        if human not in HUMAN_MODES:
+            raise ConfigurationError(f"human must be one of {HUMAN_MODES}, got {human!r}")
+        self.cell = cell or WorkCell()
+        self.rates = rates or Rates()
+        self.safety = safety or SafetySpec()
+        self.limits = limits or RobotLimits()
+        self.dynamics = dynamics or RobotDynamicsParams()
+        self.action_scale = action_scale or ActionScale()
+        self.human_mode = human
+        self.human_jitter = human_jitter
+        self.human_policy = human_policy
+        self.n_robots = self.cell.n_robots
+        self.dt = 1.0 / self.rates.control_hz
+
+        self.q0, self.rot_ref = initial_configuration(self.cell)
+        self.j_sigma = task_jacobian(self.n_robots)
+        self.clik = Clik(self.j_sigma, self.q0, clik_gains or ClikGains())
+        kin0 = forward_kinematics(self.q0, np.zeros_like(self.q0))
+        pose0 = analytic_pose(
+            kin0.ee_pos, kin0.ee_rot, kin0.ee_jacobian, kin0.ee_jdqd,
+            np.zeros_like(self.q0), self.rot_ref,
+        )
+        self.trajectory = NominalTrajectory(
+            self.j_sigma @ pose0.x.reshape(-1), self.cell.plan(),
+            initial_rest=self.cell.initial_rest,
+        )
+        if human_schedule is None:
+            human_schedule = self.cell.human_schedule()
+        self._scripted = ScriptedHuman(human_schedule) if human == "scripted" else None
+        start_xy = (human_schedule[0][1], human_schedule[0][2])
+        self._velocity_human = VelocityHuman(start_xy) if human == "velocity" else None
+        human_model = self._scripted or self._velocity_human
+        capsules = () if human_model is None else _capsules(human_model)
+        self.sim = BulletWorld(
+            n_robots=self.n_robots,
+            tau_max=self.limits.tau_max,
+            friction=self.dynamics.viscous_friction,
+            physics_hz=self.rates.physics_hz,
+            gui=gui,
+            human_capsules=capsules,
+            stations=dict(self.cell.stations),
+            n_loads=2,
+        )
+        self._filter: ControlFilter | None = None
+        self._human: ScriptedHuman | VelocityHuman | None = None
+        self._ready = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def reset(self, rng: np.random.Generator) -> TickRecord:
+        """Put robots at PS1, the human at its start, c = 0, c_dot = 1 (nominal speed)."""
+        self.sim.reset_robots(self.q0, np.zeros_like(self.q0))
+        self.t = 0.0
+        self.c, self.c_dot = 0.0, 1.0
+        if self._scripted is not None:
+            self._human = (
+                self._scripted.jittered(rng, *self.human_jitter)
+                if self.human_jitter is not None
+                else self._scripted
+            )
+        elif self._velocity_human is not None:
+            self._velocity_human.reset()
+            self._human = self._velocity_human
+        else:
+            self._human = None
+        self._qdd = np.zeros_like(self.q0)
+        self._refresh(qdd_applied=self._qdd)
+        self._ready = True
+        self.task_complete = False
+        return self._record(0.0, np.zeros_like(self.q0), self._qdd, self._qdd, None)
+
+    def close(self) -> None:
+        self.sim.close()
+        self._ready = False
+
+    def set_control_filter(self, fn: ControlFilter | None) -> None:
+        """Install ``fn(state, c_ddot, delta_u) -> (c_ddot, delta_u)``, run every control tick."""
+        if fn is not None and not callable(fn):
+            raise TypeError("the control filter must be callable or None")
+        self._filter = fn
+
+    def set_human_velocity(self, velocity: np.ndarray) -> None:
+        if self._velocity_human is None:
+            raise ConfigurationError("set_human_velocity needs human='velocity'")
+        self._velocity_human.set_velocity(np.asarray(velocity, dtype=float))
+
+    # ------------------------------------------------------------------ one tick
+    def tick(self, c_ddot: float, delta_u: np.ndarray) -> TickRecord:
+        """Advance one control period with the (held) policy action in physical units."""
+        if not self._ready:
+            raise StateError("call reset() before stepping")
+        filtered = False
+        if self._filter is not None:
+            c_ddot, delta_u = self._filter(self.shield_state(), c_ddot, delta_u)
+            filtered = True
+        qdd_ref = self._clik.a + self._clik.b * c_ddot + delta_u
+        report = self.sim.run_inner_loop(qdd_ref, self.rates.physics_per_control)
+        dt = self.dt
+        self.c += self.c_dot * dt + 0.5 * c_ddot * dt**2
+        self.c_dot += c_ddot * dt
+        self.t += dt
+        if self._human is self._velocity_human and self._human is not None:
+            if self.human_policy is not None:
+                self._human.set_velocity(self.human_policy(self.t, self._human_state.positions))
+            self._human.step(dt)
+        self._refresh(qdd_applied=qdd_ref)
+        self.task_complete = self.c >= self.trajectory.duration
+        return self._record(
+            c_ddot, delta_u, qdd_ref, report.qdd_measured, report, filtered=filtered
+        )
+
+    # ------------------------------------------------------------------ state
+    def _refresh(self, qdd_applied: np.ndarray) -> None:
+        """Kinematics, CLIK terms, human and safety field of the current state."""
+        q, qd = self.sim.joint_state()
+        self.q, self.qd = q, qd
+        kin = forward_kinematics(q, qd)
+        self.kin: KinematicsResult = kin
+        self.pose = analytic_pose(
+            kin.ee_pos, kin.ee_rot, kin.ee_jacobian, kin.ee_jdqd, qd, self.rot_ref
+        )
+        ref = scaled_reference(self.trajectory, self.c, self.c_dot)
+        self._clik: ClikTerms = self.clik(self.pose, ref, q, qd)
+        self._human_state = self._current_human()
+        self._place_bodies()
+        h = self._human_state
+        if h is None:
+            self.field_value, self.field_per_robot = np.inf, np.full(self.n_robots, np.inf)
+            self.frozen_rate = 0.0
+            self.min_distance = np.inf
+            return
+        s = self.safety
+        ev = evaluate_field(
+            kin.seg_p0, kin.seg_p1, kin.seg_v0, kin.seg_v1,
+            h.positions, h.velocities, h.accelerations, m_h=s.m_h, f_min=s.f_min,
+        )
+        self.field_value, self.field_per_robot = float(ev.value), np.asarray(ev.per_robot)
+        # dF/dt with the human frozen: the part of the field's change the robots cause.
+        frozen = evaluate_field(
+            kin.seg_p0, kin.seg_p1, kin.seg_v0, kin.seg_v1,
+            h.positions, np.zeros_like(h.velocities), np.zeros_like(h.accelerations),
+            m_h=s.m_h, f_min=s.f_min,
+        )
+        a0 = np.einsum("nlij,nj->nli", kin.seg_jac0, qdd_applied) + kin.seg_jdqd0
+        a1 = np.einsum("nlij,nj->nli", kin.seg_jac1, qdd_applied) + kin.seg_jdqd1
+        self.frozen_rate = float(frozen.rate(a0, a1))
+        self.min_distance = self.sim.min_human_robot_distance()
+
+    def _current_human(self) -> HumanState | None:
+        if self._human is None:
+            return None
+        if isinstance(self._human, ScriptedHuman):
+            return self._human.state(self.t)
+        return self._human.state()
+
+    def _place_bodies(self) -> None:
+        if self._human_state is not None:
+            self.sim.set_human_points(self._human_state.positions)
+        centroid = self._clik.sigma[:3]
+        for k, (pick, drop, start, end) in enumerate(self._load_windows()):
+            pos = start if self.c < pick else (centroid if self.c <= drop else end)
+            self.sim.set_load_pose(k, np.asarray(pos) + [0.0, 0.0, 0.0])
+
+    def _load_windows(self):
+        """(pick time, drop time, start pos, end pos) of each carried load."""
+        windows = []
+        traj = self.trajectory
+        t = self.cell.initial_rest
+        here = np.asarray(traj.sigma_start[:3])
+        for move in traj.moves:
+            if move.carrying:
+                windows.append((t, t + move.duration, here.copy(), np.asarray(move.target)))
+            t += move.duration + move.rest
+            here = np.asarray(move.target)
+        return windows
+
+    def shield_state(self) -> ShieldState:
+        """The current tick's ShieldState (shields/state.py)."""
+        if not self._ready:
+            raise StateError("call reset() before asking for the shield state")
+        kin, h, lim = self.kin, self._human_state, self.limits
+        empty = np.zeros((0, 3))
+        return ShieldState(
+            q=self.q, qd=self.qd, c=self.c, c_dot=self.c_dot,
+            clik_a=self._clik.a, clik_b=self._clik.b, task_jacobian=self.pose.jacobian,
+            seg_p0=kin.seg_p0, seg_p1=kin.seg_p1, seg_v0=kin.seg_v0, seg_v1=kin.seg_v1,
+            seg_jac0=kin.seg_jac0, seg_jac1=kin.seg_jac1,
+            seg_jdqd0=kin.seg_jdqd0, seg_jdqd1=kin.seg_jdqd1,
+            human_p=empty if h is None else h.positions,
+            human_v=empty if h is None else h.velocities,
+            human_a=empty if h is None else h.accelerations,
+            mass_matrix=self.sim.mass_matrix(self.q), bias=self.sim.bias(self.q, self.qd),
+            q_min=lim.q_min, q_max=lim.q_max, qd_max=lim.qd_max, tau_max=lim.tau_max,
+            field_min=self.safety.field_min, dt=self.dt,
+            c_ddot_max=self.action_scale.c_ddot_max,
+            delta_u_max=np.asarray(self.action_scale.delta_u_max),
+            m_h=self.safety.m_h, f_min=self.safety.f_min,
+        )
+
+    def safety_state(self) -> dict[str, np.ndarray]:
+        """The arrays that ``shields.field.safety_field`` takes, for the current tick."""
+        kin, h = self.kin, self._human_state
+        empty = np.zeros((0, 3))
+        return {
+            "seg_p0": kin.seg_p0, "seg_p1": kin.seg_p1,
+            "seg_v0": kin.seg_v0, "seg_v1": kin.seg_v1,
+            "human_p": empty if h is None else h.positions,
+            "human_v": empty if h is None else h.velocities,
+        }
+
+    @property
+    def human_state(self) -> HumanState | None:
+        return self._human_state
+
+    @property
+    def centroid(self) -> np.ndarray:
+        """Measured centroid of the end-effector positions (sigma_1 position part)."""
+        return self._clik.sigma[:3]
+
+    @property
+    def tracking_error(self) -> np.ndarray:
+        return self._clik.error
+
+    def _record(self, c_ddot, delta_u, qdd_ref, qdd_measured, report, filtered=False):
+        s = self.safety
+        violation = bool(self.field_value < s.field_min * (1.0 - s.violation_rtol))
+        err = self._clik.error.reshape(self.n_robots, 6)
+        return TickRecord(
+            t=self.t, c=self.c, c_dot=self.c_dot, c_ddot=float(c_ddot),
+            delta_u=np.asarray(delta_u, dtype=float), qdd_ref=qdd_ref,
+            qdd_measured=qdd_measured,
+            torques=np.zeros_like(qdd_ref) if report is None else report.torques,
+            saturated=0 if report is None else int(report.saturated.sum()),
+            safety_field=self.field_value,
+            safety_field_per_robot=self.field_per_robot,
+            violation=violation,
+            robot_caused_violation=violation and self.frozen_rate < 0.0,
+            min_distance=self.min_distance,
+            contact=bool(self.min_distance <= 0.0),
+            tracking_error_pos=float(np.abs(err[:, :3]).max()),
+            tracking_error_rot=float(np.abs(err[:, 3:]).max()),
+            filtered=filtered,
+        )
+
+
+def _capsules(human: ScriptedHuman | VelocityHuman) -> tuple[Capsule, ...]:
+    """Collision capsules of the human's bones (bone lengths are constant in the gait)."""
+    p = (human.state(0.0) if isinstance(human, ScriptedHuman) else human.state()).positions
+    radii = human.body.bone_radii()
+    return tuple(
+        Capsule(i, j, float(r), float(np.linalg.norm(p[j] - p[i])))
+        for (i, j), r in zip(BONES, radii, strict=True)
+    )

@@ -1,0 +1,665 @@
+"""The human: a 15-point skeleton walking with a speed-dependent gait, scripted or velocity-driven.
+
+Both humans reduce their motion to the same inputs: the pelvis planar position with its first three
+time derivatives, the heading with two derivatives, and the distance walked. :func:`_pose` turns
+them into the 15 points with exact velocities and accelerations by propagating second-order jets
+(value, first and second time derivative) through the gait kinematics, so there is one posing
+code path and no finite differences.
+
+Gait: the phase advances with distance walked (one cycle per stride) and the swing amplitude is
+``w / (1 + w)`` with ``w = (speed / gait_speed)**2``: zero when standing, smooth in the velocity
+vector even through rest. Legs, arms and a small pelvis drop are sinusoids of the phase scaled by
+that amplitude; limbs are rigid links rotating in the sagittal plane, so bone lengths never change.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from hri_envs.errors import ConfigurationError
+
+__all__ = [
+    "BONES",
+    "MAX_WALKING_SPEED",
+    "MIN_JERK_PEAK_FACTOR",
+    "N_POINTS",
+    "POINT_NAMES",
+    "HumanBody",
+    "HumanState",
+    "ScriptedHuman",
+    "VelocityHuman",
+    "paper_schedule",
+]
+
+POINT_NAMES: tuple[str, ...] = (
+    "head", "neck", "torso", "l_shoulder", "r_shoulder", "l_elbow", "r_elbow", "l_hand",
+    "r_hand", "l_hip", "r_hip", "l_knee", "r_knee", "l_foot", "r_foot",
+)  # fmt: skip
+N_POINTS = len(POINT_NAMES)
+_I = {name: i for i, name in enumerate(POINT_NAMES)}
+
+# (point a, point b, HumanBody radius field) of each collision capsule.
+_BONE_SPEC: tuple[tuple[str, str, str], ...] = (
+    ("head", "neck", "head_radius"),
+    ("neck", "torso", "trunk_radius"),
+    ("l_shoulder", "r_shoulder", "shoulder_radius"),
+    ("l_shoulder", "l_elbow", "upper_arm_radius"),
+    ("r_shoulder", "r_elbow", "upper_arm_radius"),
+    ("l_elbow", "l_hand", "forearm_radius"),
+    ("r_elbow", "r_hand", "forearm_radius"),
+    ("torso", "l_hip", "pelvis_radius"),
+    ("torso", "r_hip", "pelvis_radius"),
+    ("l_hip", "r_hip", "pelvis_radius"),
+    ("l_hip", "l_knee", "thigh_radius"),
+    ("r_hip", "r_knee", "thigh_radius"),
+    ("l_knee", "l_foot", "shin_radius"),
+    ("r_knee", "r_foot", "shin_radius"),
+)
+BONES: tuple[tuple[int, int], ...] = tuple((_I[a], _I[b]) for a, b, _ in _BONE_SPEC)
+"""Point-index pairs drawn as capsules; radii from :meth:`HumanBody.bone_radii` (same order)."""
+
+MAX_WALKING_SPEED = 1.6
+"""m/s, the ISO 13855 walking-speed bound used as the default speed limit."""
+MIN_JERK_PEAK_FACTOR = 1.875
+"""Peak speed of a rest-to-rest min-jerk move is this times distance / duration."""
+TURN_DURATION = 1.0
+"""s, longest time a scripted human takes to turn towards a new walking direction."""
+HEADING_NATURAL_FREQUENCY = 4.0
+"""rad/s, critically damped heading response of VelocityHuman (a 180 deg turn in ~1.2 s)."""
+DEFAULT_MAX_ACCEL = 2.5
+"""m/s^2, planar acceleration bound of VelocityHuman (brisk human start/stop)."""
+DEFAULT_TIME_CONSTANT = 0.25
+"""s, each of the two lags of VelocityHuman's velocity response (about 1 s to walking speed)."""
+MAX_SUBSTEP = 0.005
+"""s, longest RK4 substep of VelocityHuman.step."""
+MIN_SEGMENT_DURATION = 0.1
+"""s, shortest segment ScriptedHuman.jittered creates when it has to restore the time order."""
+_SPEED_RTOL = 1e-9  # admit round-off on schedules built exactly at the speed bound
+_MIN_LENGTH = 1e-9  # m, shorter segments are waits
+_MIN_COMMAND = 1e-6  # m/s, slower commands keep the current heading target
+
+
+@dataclass(frozen=True)
+class HumanBody:
+    """Anthropometry and gait of the default adult (1.75 m), lengths in m, angles in rad.
+
+    Vertical chain from the ground: ``foot_height`` (ankle) + ``shin_length`` + ``thigh_length``
+    (hip joints) + ``pelvis_to_torso`` + ``torso_to_neck`` + ``neck_to_head`` (head centre) +
+    ``head_radius`` = :attr:`height`. Proportions follow Winter's segment table.
+    """
+
+    foot_height: float = 0.08
+    shin_length: float = 0.43
+    thigh_length: float = 0.43
+    hip_width: float = 0.18  # between the hip joint centres
+    pelvis_to_torso: float = 0.20
+    torso_to_neck: float = 0.34
+    neck_to_head: float = 0.15
+    shoulder_width: float = 0.38  # between the shoulder joint centres
+    shoulder_drop: float = 0.05  # shoulders below the neck point
+    upper_arm_length: float = 0.30
+    forearm_length: float = 0.32  # elbow to hand centre
+    # capsule radii
+    head_radius: float = 0.12
+    trunk_radius: float = 0.16
+    shoulder_radius: float = 0.06
+    upper_arm_radius: float = 0.055
+    forearm_radius: float = 0.045
+    pelvis_radius: float = 0.13
+    thigh_radius: float = 0.08
+    shin_radius: float = 0.06
+    # gait
+    stride_length: float = 1.4  # distance per gait cycle (two steps)
+    gait_speed: float = 0.6  # m/s at which the swing reaches half its full amplitude
+    hip_swing: float = 0.40  # thigh swing amplitude
+    knee_flex: float = 0.70  # peak knee flexion, at mid-swing
+    arm_swing: float = 0.30  # upper-arm swing amplitude, opposite to the same-side leg
+    elbow_flex: float = 0.50  # peak elbow flexion, arm forward
+    bob_depth: float = 0.03  # pelvis drop at double support (vertical bob)
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ConfigurationError(f"HumanBody.{f.name} must be finite and >= 0, got {value}")
+        if self.stride_length <= 0 or self.gait_speed <= 0:
+            raise ConfigurationError("HumanBody.stride_length and gait_speed must be > 0")
+        if self.bob_depth >= self.foot_height:
+            raise ConfigurationError("HumanBody.bob_depth must be < foot_height (feet stay up)")
+
+    @property
+    def hip_height(self) -> float:
+        """Standing height of the hip joints (m)."""
+        return self.foot_height + self.shin_length + self.thigh_length
+
+    @property
+    def height(self) -> float:
+        """Standing height, ground to top of the head (m)."""
+        return (
+            self.hip_height
+            + self.pelvis_to_torso
+            + self.torso_to_neck
+            + self.neck_to_head
+            + self.head_radius
+        )
+
+    def bone_radii(self) -> np.ndarray:
+        """Capsule radius of each bone in :data:`BONES` (m), shape (len(BONES),)."""
+        return np.array([getattr(self, field) for _, _, field in _BONE_SPEC])
+
+    def scaled(self, height: float) -> HumanBody:
+        """This body scaled to ``height`` (m): lengths, radii and stride scale, angles do not."""
+        if not (np.isfinite(height) and height > 0):
+            raise ConfigurationError(f"height must be finite and > 0, got {height}")
+        k = height / self.height
+        angles = {"hip_swing", "knee_flex", "arm_swing", "elbow_flex"}
+        # gait_speed scales with sqrt(length) (Froude similarity), lengths linearly
+        return dataclasses.replace(
+            self,
+            **{
+                f.name: getattr(self, f.name) * (np.sqrt(k) if f.name == "gait_speed" else k)
+                for f in dataclasses.fields(self)
+                if f.name not in angles
+            },
+        )
+
+
+@dataclass(frozen=True)
+class HumanState:
+    """The skeleton at one instant: world frame, SI units, read-only arrays.
+
+    ``positions``, ``velocities``, ``accelerations``: (15, 3) in :data:`POINT_NAMES` order.
+    ``pelvis_xy`` (2,): ground projection of the hip centre; ``pelvis_velocity`` (2,) its rate.
+    ``heading`` (rad): the body faces ``(cos, sin)``; unwrapped, so continuous in time.
+    :meth:`ScriptedHuman.states` returns the same fields with leading time axes (heading array).
+    """
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    accelerations: np.ndarray
+    pelvis_xy: np.ndarray
+    pelvis_velocity: np.ndarray
+    heading: float
+
+
+class _Jet:
+    """A quantity with its first and second time derivatives; arithmetic applies the chain rule."""
+
+    __slots__ = ("v", "d", "dd")
+    __array_ufunc__ = None  # make ``ndarray * jet`` defer to _Jet.__rmul__
+
+    def __init__(self, v: ArrayLike, d: ArrayLike = 0.0, dd: ArrayLike = 0.0) -> None:
+        self.v, self.d, self.dd = v, d, dd
+
+    def __add__(self, o: _Jet | ArrayLike) -> _Jet:
+        if isinstance(o, _Jet):
+            return _Jet(self.v + o.v, self.d + o.d, self.dd + o.dd)
+        return _Jet(self.v + o, self.d, self.dd)
+
+    __radd__ = __add__
+
+    def __neg__(self) -> _Jet:
+        return _Jet(-self.v, -self.d, -self.dd)
+
+    def __sub__(self, o: _Jet | ArrayLike) -> _Jet:
+        return self + (-o)
+
+    def __rsub__(self, o: ArrayLike) -> _Jet:
+        return -self + o
+
+    def __mul__(self, o: _Jet | ArrayLike) -> _Jet:
+        if isinstance(o, _Jet):
+            return _Jet(
+                self.v * o.v,
+                self.d * o.v + self.v * o.d,
+                self.dd * o.v + 2.0 * self.d * o.d + self.v * o.dd,
+            )
+        return _Jet(self.v * o, self.d * o, self.dd * o)
+
+    __rmul__ = __mul__
+
+    def apply(self, f: ArrayLike, f1: ArrayLike, f2: ArrayLike) -> _Jet:
+        """g(self) given g, g', g'' evaluated at self.v."""
+        return _Jet(f, f1 * self.d, f1 * self.dd + f2 * self.d * self.d)
+
+    def sin(self) -> _Jet:
+        s, c = np.sin(self.v), np.cos(self.v)
+        return self.apply(s, c, -s)
+
+    def cos(self) -> _Jet:
+        s, c = np.sin(self.v), np.cos(self.v)
+        return self.apply(c, -s, -c)
+
+
+# Limbs, vectorised as [l_arm, r_arm, l_leg, r_leg]: root (shoulder / hip), middle (elbow / knee)
+# and end (hand / foot) points. The right limbs run half a cycle behind the left ones.
+_MID = np.array([_I["l_elbow"], _I["r_elbow"], _I["l_knee"], _I["r_knee"]])
+_END = np.array([_I["l_hand"], _I["r_hand"], _I["l_foot"], _I["r_foot"]])
+_SIDE = np.array([1.0, -1.0, 1.0, -1.0])
+_ARM = np.array([1.0, 1.0, 0.0, 0.0])
+_LEG = 1.0 - _ARM
+
+
+def _scatter(base: np.ndarray, mid: _Jet, end: _Jet) -> _Jet:
+    """A (..., 15) jet equal to the constant ``base`` except at the limbs' middle and end points."""
+    shape = np.shape(mid.v)[:-1] + (N_POINTS,)
+    out = [np.array(np.broadcast_to(base, shape)), np.zeros(shape), np.zeros(shape)]
+    for arr, m, e in zip(out, (mid.v, mid.d, mid.dd), (end.v, end.d, end.dd), strict=True):
+        arr[..., _MID], arr[..., _END] = m, e
+    return _Jet(*out)
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot product of (..., 2) arrays, keeping a trailing axis: (..., 1)."""
+    return np.einsum("...i,...i->...", a, b)[..., None]
+
+
+def _pose(
+    body: HumanBody,
+    xy: np.ndarray,
+    vel: np.ndarray,
+    acc: np.ndarray,
+    jerk: np.ndarray,
+    heading: _Jet,
+    distance: ArrayLike,
+) -> HumanState:
+    """Skeleton from the pelvis planar motion (position, velocity, acceleration, jerk: (..., 2)),
+    the heading jet and the distance walked (...). Shared by both humans; batched over the
+    leading axes (per-instant quantities carry a trailing axis of 1 to broadcast over limbs)."""
+    speed = np.hypot(vel[..., :1], vel[..., 1:])
+    # amplitude from the squared speed: smooth in the velocity vector, zero at rest
+    w = _Jet(_dot(vel, vel), 2.0 * _dot(vel, acc), 2.0 * (_dot(acc, acc) + _dot(vel, jerk)))
+    w = w * body.gait_speed**-2
+    amp = w.apply(w.v / (1.0 + w.v), (1.0 + w.v) ** -2, -2.0 * (1.0 + w.v) ** -3)
+    # phase advances with distance walked: dphi/dt = k |v|, d2phi/dt2 = k (v . a) / |v|
+    k = 2.0 * np.pi / body.stride_length
+    speed_rate = np.divide(_dot(vel, acc), speed, out=np.zeros_like(speed), where=speed > 0)
+    phase = _Jet(k * np.asarray(distance, dtype=float)[..., None], k * speed, k * speed_rate)
+    s0 = phase.sin()
+    s, c = s0 * _SIDE, phase.cos() * _SIDE  # (..., 4) per limb
+
+    # root angle (forward positive): thighs swing with the phase, arms against the same-side leg
+    root = amp * s * (body.hip_swing * _LEG - body.arm_swing * _ARM)
+    # middle joint, relative: elbow flexes forward (most with the arm forward), knee backward
+    # (most at mid-swing, c = 1, for foot clearance)
+    half = (1.0 + c) * 0.5
+    elbow = (1.0 - s) * (0.5 * body.elbow_flex * _ARM)
+    flex = amp * (elbow - half * half * (body.knee_flex * _LEG))
+    distal = root + flex
+    upper = np.array([body.upper_arm_length] * 2 + [body.thigh_length] * 2)
+    lower = np.array([body.forearm_length] * 2 + [body.shin_length] * 2)
+    mid_x = upper * root.sin()
+    end_x = mid_x + lower * distal.sin()
+    mid_dz = -upper * root.cos()
+    end_dz = mid_dz - lower * distal.cos()
+
+    # body frame: x forward, y left, z up; vertical offsets from the hip joints
+    neck = body.pelvis_to_torso + body.torso_to_neck
+    shoulder = neck - body.shoulder_drop
+    z_off = np.zeros(N_POINTS)
+    z_off[:5] = [neck + body.neck_to_head, neck, body.pelvis_to_torso, shoulder, shoulder]
+    root_z = np.array([shoulder, shoulder, 0.0, 0.0])
+    z_hip = body.hip_height - amp * body.bob_depth * s0 * s0  # lowest at double support
+    lx = _scatter(np.zeros(N_POINTS), mid_x, end_x)
+    lz = _scatter(z_off, mid_dz + root_z, end_dz + root_z) + z_hip
+    sw, hw = 0.5 * body.shoulder_width, 0.5 * body.hip_width
+    ly = np.array([0.0, 0.0, 0.0, sw, -sw, sw, -sw, sw, -sw, hw, -hw, hw, -hw, hw, -hw])
+
+    psi = _Jet(*(np.asarray(x, dtype=float)[..., None] for x in (heading.v, heading.d, heading.dd)))
+    ch, sh = psi.cos(), psi.sin()
+    wx = ch * lx - sh * ly + _Jet(xy[..., :1], vel[..., :1], acc[..., :1])
+    wy = sh * lx + ch * ly + _Jet(xy[..., 1:], vel[..., 1:], acc[..., 1:])
+
+    def stack(attr: str) -> np.ndarray:
+        out = np.stack([np.broadcast_to(getattr(j, attr), lz.v.shape) for j in (wx, wy, lz)], -1)
+        out.flags.writeable = False
+        return out
+
+    pelvis_xy, pelvis_vel = np.array(xy, dtype=float), np.array(vel, dtype=float)
+    pelvis_xy.flags.writeable = pelvis_vel.flags.writeable = False
+    psi_out = float(heading.v) if np.ndim(heading.v) == 0 else np.array(heading.v, dtype=float)
+    return HumanState(stack("v"), stack("d"), stack("dd"), pelvis_xy, pelvis_vel, psi_out)
+
+
+def _min_jerk(tau: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Rest-to-rest quintic s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 and its 3 derivatives."""
+    t = np.asarray(tau, dtype=float)
+    return (
+        t**3 * (10.0 + t * (-15.0 + 6.0 * t)),
+        30.0 * t**2 * (1.0 - t) ** 2,
+        60.0 * t * (1.0 - t) * (1.0 - 2.0 * t),
+        60.0 + t * (-360.0 + 360.0 * t),
+    )
+
+
+def _wrap(angle: ArrayLike) -> np.ndarray:
+    """Angle in [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _as_xy(value: ArrayLike, name: str) -> np.ndarray:
+    try:
+        xy = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{name} must be a finite (x, y) pair, got {value!r}") from exc
+    if xy.shape != (2,) or not np.isfinite(xy).all():
+        raise ConfigurationError(f"{name} must be a finite (x, y) pair, got {value!r}")
+    return xy
+
+
+def _positive(value: float, name: str) -> float:
+    if not (isinstance(value, int | float | np.number) and np.isfinite(value) and value > 0):
+        raise ConfigurationError(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def _validate_schedule(schedule: ArrayLike, max_speed: float) -> np.ndarray:
+    """The schedule as a (K, 3) array, or ConfigurationError naming the offending waypoint."""
+    try:
+        wp = np.array(schedule, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"schedule must be a sequence of (t, x, y): {exc}") from exc
+    if wp.size == 0:
+        raise ConfigurationError("schedule is empty: give at least one (t, x, y) waypoint")
+    if wp.ndim != 2 or wp.shape[1] != 3:
+        raise ConfigurationError(f"schedule must have shape (K, 3) of (t, x, y), got {wp.shape}")
+    bad = np.flatnonzero(~np.isfinite(wp).all(axis=1))
+    if bad.size:
+        k = bad[0]
+        raise ConfigurationError(f"schedule waypoint {k} {tuple(wp[k].tolist())} is not finite")
+    dur = np.diff(wp[:, 0])
+    bad = np.flatnonzero(dur <= 0)
+    if bad.size:
+        k = bad[0] + 1
+        raise ConfigurationError(
+            f"schedule waypoint {k} (t={wp[k, 0]}) is not later than waypoint {k - 1} "
+            f"(t={wp[k - 1, 0]}): times must be strictly increasing"
+        )
+    length = np.hypot(*np.diff(wp[:, 1:], axis=0).T)
+    peak = MIN_JERK_PEAK_FACTOR * length / dur
+    bad = np.flatnonzero(peak > max_speed * (1.0 + _SPEED_RTOL))
+    if bad.size:
+        k = bad[0] + 1
+        t_ok = wp[k - 1, 0] + MIN_JERK_PEAK_FACTOR * length[k - 1] / max_speed
+        raise ConfigurationError(
+            f"schedule waypoint {k} (t={wp[k, 0]}, x={wp[k, 1]}, y={wp[k, 2]}) is too fast: "
+            f"{length[k - 1]:.3f} m in {dur[k - 1]:.3f} s from waypoint {k - 1} needs a peak speed "
+            f"of {peak[k - 1]:.3f} m/s (min-jerk, {MIN_JERK_PEAK_FACTOR} * distance / duration) "
+            f"> max_speed {max_speed} m/s; arrive at t >= {t_ok:.3f} s"
+        )
+    return wp
+
+
+class ScriptedHuman:
+    """A human walking a timed waypoint schedule ``[(t, x, y), ...]`` (s, m).
+
+    Each segment is a straight rest-to-rest min-jerk move, so the pelvis is at every waypoint
+    exactly on time and its motion is C2; a waypoint equal to the previous one is a wait. Before
+    the first and after the last waypoint the human stands still. The body faces the walking
+    direction; it turns with a quintic profile lasting up to ``TURN_DURATION``: in place at the
+    end of a preceding wait (finishing while it starts walking if the wait is short), or across
+    the stop between two moves. A turn never takes more than half of a move.
+    """
+
+    def __init__(
+        self,
+        schedule: ArrayLike,
+        body: HumanBody = HumanBody(),
+        max_speed: float = MAX_WALKING_SPEED,
+    ) -> None:
+        self.body = body
+        self.max_speed = _positive(max_speed, "max_speed")
+        wp = _validate_schedule(schedule, self.max_speed)
+        wp.flags.writeable = False
+        self.schedule = wp
+        if len(wp) == 1:  # one waypoint: stand there; pad with a wait so the segment math works
+            wp = np.vstack([wp, wp + [1.0, 0.0, 0.0]])
+        self._t, self._xy = wp[:, 0], wp[:, 1:]
+        self._delta = np.diff(self._xy, axis=0)
+        self._dur = np.diff(self._t)
+        self._length = np.hypot(*self._delta.T)
+        self._walked = np.concatenate([[0.0], np.cumsum(self._length)])
+        self._plan_turns()
+
+    def _plan_turns(self) -> None:
+        moving = self._length > _MIN_LENGTH
+        direction = np.arctan2(self._delta[:, 1], self._delta[:, 0])
+        idx = np.flatnonzero(moving)
+        self._heading0 = float(direction[idx[0]]) if idx.size else 0.0
+        start, width, delta = [], [], []
+        current = self._heading0
+        for k in idx[1:]:
+            turn = float(_wrap(direction[k] - current))
+            current += turn
+            if turn == 0.0:
+                continue
+            if moving[k - 1]:  # straddle the stop between two moves
+                before = min(0.5 * TURN_DURATION, 0.5 * self._dur[k - 1])
+                after = min(0.5 * TURN_DURATION, 0.5 * self._dur[k])
+            else:  # turn in place at the end of the wait, finish while starting if it is short
+                before = min(TURN_DURATION, self._dur[k - 1])
+                after = min(TURN_DURATION - before, 0.5 * self._dur[k])
+            start.append(self._t[k] - before)
+            w = before + after
+            width.append(w)
+            delta.append(turn)
+        self._turn_start, self._turn_width = np.array(start), np.array(width)
+        self._turn_delta = np.array(delta)
+
+    @property
+    def t_start(self) -> float:
+        """Time of the first waypoint (s)."""
+        return float(self._t[0])
+
+    @property
+    def t_end(self) -> float:
+        """Time of the last waypoint (s)."""
+        return float(self.schedule[-1, 0])
+
+    @property
+    def turns(self) -> np.ndarray:
+        """Planned turns, one row ``(t_begin, t_end, heading change)`` (s, s, rad) each."""
+        w, d = self._turn_width, self._turn_delta
+        return np.column_stack([self._turn_start, self._turn_start + w, d]).reshape(-1, 3)
+
+    def heading(self, t: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Heading (rad, unwrapped) and its first two time derivatives at time(s) t."""
+        t = np.asarray(t, dtype=float)[..., None]
+        x = np.clip((t - self._turn_start) / self._turn_width, 0.0, 1.0)
+        s, s1, s2, _ = _min_jerk(x)
+        return (
+            self._heading0 + s @ self._turn_delta,
+            (s1 / self._turn_width) @ self._turn_delta,
+            (s2 / self._turn_width**2) @ self._turn_delta,
+        )
+
+    def state(self, t: float) -> HumanState:
+        """The skeleton at time t (s)."""
+        return self.states(float(t))
+
+    def states(self, t: ArrayLike) -> HumanState:
+        """The skeleton at an array of times (s): every HumanState field gains t's shape in front
+        (e.g. positions (T, 15, 3)); vectorised, for analysis and plots."""
+        t = np.asarray(t, dtype=float)
+        if not np.isfinite(t).all():
+            raise ConfigurationError(f"time must be finite, got {t[~np.isfinite(t)].flat[0]}")
+        k = np.clip(np.searchsorted(self._t, t, side="right") - 1, 0, len(self._dur) - 1)
+        T = self._dur[k]
+        # tau = 0 before the start, 1 after the end: at rest (the jerk then meets zero velocity)
+        tau = np.clip((t - self._t[k]) / T, 0.0, 1.0)
+        s, s1, s2, s3 = _min_jerk(tau)
+        d = self._delta[k]
+        xy = self._xy[k] + d * s[..., None]
+        vel, acc = d * (s1 / T)[..., None], d * (s2 / T**2)[..., None]
+        jerk = d * (s3 / T**3)[..., None]
+        walked = self._walked[k] + self._length[k] * s
+        return _pose(self.body, xy, vel, acc, jerk, _Jet(*self.heading(t)), walked)
+
+    def jittered(
+        self, rng: np.random.Generator, time_jitter: float, pos_jitter: float
+    ) -> ScriptedHuman:
+        """A perturbed copy: times shifted uniformly in +-time_jitter (s), places shifted
+        uniformly in +-pos_jitter (m) per axis, one offset per place so a wait stays a wait.
+        Waypoints that become too early are delayed (forward sweep) to keep the time order
+        (segments >= MIN_SEGMENT_DURATION) and the speed bound."""
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        for value, name in ((time_jitter, "time_jitter"), (pos_jitter, "pos_jitter")):
+            if not (np.isfinite(value) and value >= 0):
+                raise ConfigurationError(f"{name} must be finite and >= 0, got {value}")
+        place = np.concatenate([[0], np.cumsum(self._length > _MIN_LENGTH)])
+        xy = self._xy + rng.uniform(-pos_jitter, pos_jitter, size=(place[-1] + 1, 2))[place]
+        t = self._t + rng.uniform(-time_jitter, time_jitter, size=len(self._t))
+        length = np.hypot(*np.diff(xy, axis=0).T)
+        shortest = np.maximum(MIN_JERK_PEAK_FACTOR * length / self.max_speed, MIN_SEGMENT_DURATION)
+        for k in range(1, len(t)):  # per waypoint, not per tick
+            t[k] = max(t[k], t[k - 1] + shortest[k - 1])
+        return ScriptedHuman(np.column_stack([t, xy]), body=self.body, max_speed=self.max_speed)
+
+
+def paper_schedule(
+    start_xy: ArrayLike,
+    bs1_xy: ArrayLike,
+    bs2_xy: ArrayLike,
+    t_arrive_bs1: float = 14.0,
+    t_leave_bs1: float = 48.5,
+    t_arrive_bs2: float = 54.0,
+    t_start: float = 2.0,
+) -> list[tuple[float, float, float]]:
+    """The paper's Sec. VI schedule: stand at ``start_xy`` until ``t_start``, walk to BS1 arriving
+    at ``t_arrive_bs1``, wait until ``t_leave_bs1``, cross to BS2 arriving at ``t_arrive_bs2``.
+    With the default times BS1-BS2 must be <= 4.69 m apart to respect 1.6 m/s."""
+    p0, p1, p2 = (
+        _as_xy(p, n) for p, n in ((start_xy, "start_xy"), (bs1_xy, "bs1_xy"), (bs2_xy, "bs2_xy"))
+    )
+    return [
+        (float(t_start), *map(float, p0)),
+        (float(t_arrive_bs1), *map(float, p1)),
+        (float(t_leave_bs1), *map(float, p1)),
+        (float(t_arrive_bs2), *map(float, p2)),
+    ]
+
+
+class VelocityHuman:
+    """A human driven by a commanded planar velocity (m/s), e.g. by an agent.
+
+    The command is norm-clipped to ``max_speed`` (direction kept). The pelvis velocity ``u``
+    follows it through two lags of ``time_constant`` (an intended velocity ``c_f``, then ``u``),
+    the second one acceleration-limited::
+
+        dc_f/dt = (cmd - c_f) / time_constant
+        du/dt = clip_norm((c_f - u) / time_constant, max_accel)
+
+    so the acceleration is continuous and bounded by ``max_accel`` and, each lag moving towards a
+    point of the speed disc, ``|u| <= max_speed``. Position, velocity and distance walked are
+    integrated together with RK4 (substeps <= ``MAX_SUBSTEP``), so the position is the integral
+    of the reported velocity to O(h^4). The heading turns towards the command direction as an
+    exactly integrated critically damped system (``HEADING_NATURAL_FREQUENCY``); a zero command
+    keeps it. Point velocities are continuous; accelerations are finite and jump only when the
+    command changes.
+    """
+
+    def __init__(
+        self,
+        start_xy: ArrayLike,
+        heading: float = 0.0,
+        body: HumanBody = HumanBody(),
+        max_speed: float = MAX_WALKING_SPEED,
+        max_accel: float = DEFAULT_MAX_ACCEL,
+        time_constant: float = DEFAULT_TIME_CONSTANT,
+    ) -> None:
+        self.body = body
+        self.max_speed = _positive(max_speed, "max_speed")
+        self.max_accel = _positive(max_accel, "max_accel")
+        self.time_constant = _positive(time_constant, "time_constant")
+        self._start = _as_xy(start_xy, "start_xy")
+        self._heading0 = self._check_heading(heading)
+        self.reset()
+
+    @staticmethod
+    def _check_heading(heading: float) -> float:
+        if not (isinstance(heading, int | float | np.number) and np.isfinite(heading)):
+            raise ConfigurationError(f"heading must be a finite angle (rad), got {heading!r}")
+        return float(heading)
+
+    def reset(self, start_xy: ArrayLike | None = None, heading: float | None = None) -> None:
+        """Stand still at ``start_xy`` facing ``heading`` at time 0 (defaults: constructor's)."""
+        if start_xy is not None:
+            self._start = _as_xy(start_xy, "start_xy")
+        if heading is not None:
+            self._heading0 = self._check_heading(heading)
+        self.time = 0.0
+        self._y = np.zeros(7)  # [x, y, u_x, u_y, c_f_x, c_f_y, distance walked]
+        self._y[:2] = self._start
+        self._cmd = np.zeros(2)
+        self._psi = self._psi_target = self._heading0
+        self._psi_rate = 0.0
+
+    @property
+    def command(self) -> np.ndarray:
+        """The current (clipped) velocity command (m/s)."""
+        return self._cmd.copy()
+
+    def set_velocity(self, v: ArrayLike) -> np.ndarray:
+        """Command a planar velocity (m/s); returns it after norm clipping to ``max_speed``."""
+        cmd = _as_xy(v, "velocity command")
+        norm = float(np.hypot(cmd[0], cmd[1]))
+        if norm > self.max_speed:
+            cmd *= self.max_speed / norm
+        self._cmd = cmd
+        if norm > _MIN_COMMAND:  # nearest equivalent angle: turn the short way
+            self._psi_target = self._psi + float(_wrap(np.arctan2(cmd[1], cmd[0]) - self._psi))
+        return cmd.copy()
+
+    def _accel(self, u: np.ndarray, c_f: np.ndarray) -> np.ndarray:
+        acc = (c_f - u) / self.time_constant
+        norm = float(np.hypot(acc[0], acc[1]))
+        return acc * (self.max_accel / norm) if norm > self.max_accel else acc
+
+    def _rates(self, y: np.ndarray) -> np.ndarray:
+        u, c_f = y[2:4], y[4:6]
+        dc_f = (self._cmd - c_f) / self.time_constant
+        return np.concatenate([u, self._accel(u, c_f), dc_f, [np.hypot(u[0], u[1])]])
+
+    def step(self, dt: float) -> None:
+        """Advance time by dt (s) holding the command."""
+        dt = _positive(dt, "dt")
+        n = int(np.ceil(dt / MAX_SUBSTEP))
+        h, y = dt / n, self._y
+        for _ in range(n):  # substeps of one human, not a loop over points
+            k1 = self._rates(y)
+            k2 = self._rates(y + 0.5 * h * k1)
+            k3 = self._rates(y + 0.5 * h * k2)
+            k4 = self._rates(y + h * k3)
+            y = y + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        speed = float(np.hypot(y[2], y[3]))
+        if speed > self.max_speed:  # round-off guard: the exact flow stays in the disc
+            y[2:4] *= self.max_speed / speed
+        self._y = y
+        # critically damped heading: x(t) = (x0 + (v0 + w x0) t) exp(-w t), x = psi - target
+        w, x0, v0 = HEADING_NATURAL_FREQUENCY, self._psi - self._psi_target, self._psi_rate
+        b, decay = v0 + w * x0, np.exp(-w * dt)
+        self._psi = self._psi_target + (x0 + b * dt) * decay
+        self._psi_rate = (v0 - w * b * dt) * decay
+        self.time += dt
+
+    def state(self) -> HumanState:
+        """The skeleton at the current time."""
+        xy, u, c_f = self._y[:2], self._y[2:4], self._y[4:6]
+        acc = self._accel(u, c_f)
+        err = c_f - u
+        derr = (self._cmd - c_f) / self.time_constant - acc
+        norm = float(np.hypot(err[0], err[1]))
+        if norm > self.max_accel * self.time_constant:  # saturated: only the direction turns
+            n = err / norm
+            jerk = self.max_accel * (derr - n * (n @ derr)) / norm
+        else:
+            jerk = derr / self.time_constant
+        w = HEADING_NATURAL_FREQUENCY
+        psi_acc = -w * w * (self._psi - self._psi_target) - 2.0 * w * self._psi_rate
+        heading = _Jet(self._psi, self._psi_rate, psi_acc)
+        return _pose(self.body, xy, u, acc, jerk, heading, float(self._y[6]))

@@ -1,0 +1,353 @@
+"""The PyBullet owner: the only module of hri-envs that imports pybullet.
+
+:class:`BulletWorld` holds one PyBullet client (DIRECT by default, GUI on
+request) with the robots, the human's capsules, the load and the station
+markers. It steps the physics at its own rate and runs the inner loop of the
+paper's Assumption 1 as computed-torque control in TORQUE_CONTROL mode::
+
+    tau = M(q) qdd_ref + C(q, qd) qd + F qd + g(q),   clipped to |tau| <= tau_max
+
+so that the joint acceleration the controller asks for is the one the
+simulated robots get (checked, not assumed). Viscous friction ``F qd`` is
+applied explicitly as a joint torque, so ``h = C qd + F qd + g`` is exactly
+what the simulated plant feels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from importlib import resources
+
+import numpy as np
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
+
+from hri_envs.errors import ConfigurationError, StateError
+
+ROBOT_URDF = "mobile_smart_six.urdf"
+ARM_JOINT_NAMES = ("base_x", "base_y", "j1", "j2", "j3", "j4", "j5", "j6")
+# Distance (m) up to which closest points are searched for the true human-robot distance.
+MAX_DISTANCE_QUERY = 20.0
+STATION_MARKER_RADIUS = 0.35
+STATION_MARKER_HEIGHT = 0.01
+LOAD_HALF_EXTENTS = (0.45, 0.45, 0.04)
+HUMAN_RGBA = (0.95, 0.55, 0.2, 1.0)
+# Where bodies wait when not in the scene (below the floor, far from every query).
+HIDDEN_POSITION = (0.0, 0.0, -50.0)
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """A human bone: a capsule of ``radius`` whose axis joins skeleton points i and j."""
+
+    i: int
+    j: int
+    radius: float
+    length: float
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """A fixed camera for headless rendering (TinyRenderer)."""
+
+    target: tuple[float, float, float] = (0.0, 0.0, 0.5)
+    distance: float = 15.0
+    yaw: float = 30.0
+    pitch: float = -55.0
+    fov_deg: float = 45.0
+    width: int = 640
+    height: int = 480
+
+
+@dataclass(frozen=True)
+class InnerLoopReport:
+    """What one control period of the computed-torque loop did.
+
+    Attributes:
+        torques: applied motor torques at the last physics step, (N, 8).
+        saturated: per joint, number of physics steps whose torque was clipped, (N, 8).
+        qdd_measured: mean measured joint acceleration over the period, (N, 8).
+    """
+
+    torques: np.ndarray
+    saturated: np.ndarray
+    qdd_measured: np.ndarray
+
+
+class BulletWorld:
+    """One PyBullet client with the cell: robots, human capsules, load, stations.
+
+    Args:
+        n_robots: number of mobile manipulators.
+        tau_max: torque limits per joint, (8,).
+        friction: viscous friction coefficients per joint, (8,).
+        physics_hz: physics rate.
+        gui: open the PyBullet GUI instead of DIRECT mode.
+        human_capsules: the human's bones as capsules between two skeleton
+            points; empty for a cell without a human body.
+        stations: name -> (x, y) markers drawn on the floor.
+        n_loads: number of load bodies (kinematic, posed by the caller).
+    """
+
+    def __init__(
+        self,
+        *,
+        n_robots: int,
+        tau_max: np.ndarray,
+        friction: np.ndarray,
+        physics_hz: float = 1000.0,
+        gui: bool = False,
+        human_capsules: Sequence[Capsule] = (),
+        stations: dict[str, tuple[float, float]] | None = None,
+        n_loads: int = 1,
+    ) -> None:
+        if n_robots < 1:
+            raise ConfigurationError(f"n_robots must be >= 1, got {n_robots}")
+        if not np.isfinite(physics_hz) or physics_hz <= 0:
+            raise ConfigurationError(f"physics_hz must be positive, got {physics_hz}")
+        self.n_robots = n_robots
+        self.dt = 1.0 / physics_hz
+        self.tau_max = np.asarray(tau_max, dtype=float)
+        self.friction = np.asarray(friction, dtype=float)
+        self._bc = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
+        self._closed = False
+        bc = self._bc
+        bc.setGravity(0.0, 0.0, -9.81)
+        bc.setTimeStep(self.dt)
+        bc.setPhysicsEngineParameter(numSubSteps=0, deterministicOverlappingPairs=1)
+        self._add_floor()
+        self.robots = [self._load_robot() for _ in range(n_robots)]
+        self.joint_indices = self._find_joints(self.robots[0])
+        self._link_index = self._find_links(self.robots[0])
+        self.human_capsules = tuple(human_capsules)
+        self.human_bones = [self._add_capsule(c) for c in self.human_capsules]
+        self.loads = [self._add_load() for _ in range(n_loads)]
+        for xy in (stations or {}).values():
+            self._add_station_marker(xy)
+
+    # ------------------------------------------------------------------ building
+    def _add_floor(self) -> None:
+        bc = self._bc
+        col = bc.createCollisionShape(pybullet.GEOM_PLANE)
+        vis = bc.createVisualShape(
+            pybullet.GEOM_BOX, halfExtents=[15.0, 15.0, 0.001], rgbaColor=[0.85, 0.85, 0.82, 1]
+        )
+        self.floor = bc.createMultiBody(0, col, vis, [0.0, 0.0, 0.0])
+
+    def _load_robot(self) -> int:
+        path = resources.files("hri_envs") / "assets" / ROBOT_URDF
+        if not path.is_file():
+            raise ConfigurationError(f"robot URDF not found: {path}")
+        flags = pybullet.URDF_USE_INERTIA_FROM_FILE
+        body = self._bc.loadURDF(str(path), [0, 0, 0], useFixedBase=True, flags=flags)
+        n_joints = self._bc.getNumJoints(body)
+        for link in range(-1, n_joints):
+            # Bullet damps link velocities by default; the plant model has none.
+            self._bc.changeDynamics(body, link, linearDamping=0.0, angularDamping=0.0)
+        return body
+
+    def _find_joints(self, body: int) -> list[int]:
+        names = {
+            self._bc.getJointInfo(body, j)[1].decode(): j
+            for j in range(self._bc.getNumJoints(body))
+        }
+        missing = [n for n in ARM_JOINT_NAMES if n not in names]
+        if missing:
+            raise ConfigurationError(f"robot URDF lacks joints {missing}")
+        return [names[n] for n in ARM_JOINT_NAMES]
+
+    def _find_links(self, body: int) -> dict[str, int]:
+        return {
+            self._bc.getJointInfo(body, j)[12].decode(): j
+            for j in range(self._bc.getNumJoints(body))
+        }
+
+    def _add_capsule(self, capsule: Capsule) -> int:
+        bc = self._bc
+        col = bc.createCollisionShape(
+            pybullet.GEOM_CAPSULE, radius=capsule.radius, height=capsule.length
+        )
+        vis = bc.createVisualShape(
+            pybullet.GEOM_CAPSULE, radius=capsule.radius, length=capsule.length,
+            rgbaColor=HUMAN_RGBA,
+        )
+        # Static (mass 0) bodies, posed kinematically every control tick. They take
+        # part in distance queries but not in contact dynamics: a touch is measured
+        # (min distance <= 0) and reported, never a force on the robots.
+        body = bc.createMultiBody(0, col, vis, HIDDEN_POSITION)
+        bc.setCollisionFilterGroupMask(body, -1, 0, 0)
+        return body
+
+    def _add_load(self) -> int:
+        vis = self._bc.createVisualShape(
+            pybullet.GEOM_BOX, halfExtents=LOAD_HALF_EXTENTS, rgbaColor=[0.55, 0.35, 0.2, 1]
+        )
+        return self._bc.createMultiBody(0, -1, vis, HIDDEN_POSITION)
+
+    def _add_station_marker(self, xy: tuple[float, float]) -> None:
+        vis = self._bc.createVisualShape(
+            pybullet.GEOM_CYLINDER,
+            radius=STATION_MARKER_RADIUS,
+            length=STATION_MARKER_HEIGHT,
+            rgbaColor=[0.2, 0.6, 0.3, 1],
+        )
+        self._bc.createMultiBody(0, -1, vis, [xy[0], xy[1], STATION_MARKER_HEIGHT / 2])
+
+    # ------------------------------------------------------------------ robots
+    def reset_robots(self, q: np.ndarray, qd: np.ndarray) -> None:
+        """Set joint positions and velocities of every robot, (N, 8) each."""
+        q, qd = self._check_joint_array(q, "q"), self._check_joint_array(qd, "qd")
+        for body, qi, qdi in zip(self.robots, q, qd, strict=True):
+            for j, qj, qdj in zip(self.joint_indices, qi, qdi, strict=True):
+                self._bc.resetJointState(body, j, qj, qdj)
+            # Free the joints from PyBullet's default velocity motors.
+            self._bc.setJointMotorControlArray(
+                body, self.joint_indices, pybullet.VELOCITY_CONTROL, forces=[0.0] * 8
+            )
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Measured joint positions and velocities, (N, 8) each."""
+        q = np.empty((self.n_robots, 8))
+        qd = np.empty((self.n_robots, 8))
+        for i, body in enumerate(self.robots):
+            states = self._bc.getJointStates(body, self.joint_indices)
+            q[i] = [s[0] for s in states]
+            qd[i] = [s[1] for s in states]
+        return q, qd
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """M(q) per robot, (N, 8, 8)."""
+        q = self._check_joint_array(q, "q")
+        return np.array(
+            [self._bc.calculateMassMatrix(b, qi.tolist()) for b, qi in zip(self.robots, q)]
+        )
+
+    def bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """h(q, qd) = C qd + F qd + g per robot, (N, 8)."""
+        return self.inverse_dynamics(q, qd, np.zeros_like(qd))
+
+    def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """Motor torques M qdd + C qd + F qd + g that give qdd, (N, 8)."""
+        q = self._check_joint_array(q, "q")
+        qd = self._check_joint_array(qd, "qd")
+        qdd = self._check_joint_array(qdd, "qdd")
+        tau = np.array(
+            [
+                self._bc.calculateInverseDynamics(b, qi.tolist(), qdi.tolist(), qddi.tolist())
+                for b, qi, qdi, qddi in zip(self.robots, q, qd, qdd)
+            ]
+        )
+        return tau + self.friction * qd
+
+    def run_inner_loop(self, qdd_ref: np.ndarray, n_steps: int) -> InnerLoopReport:
+        """Track ``qdd_ref`` (N, 8) for ``n_steps`` physics steps with computed torque."""
+        qdd_ref = self._check_joint_array(qdd_ref, "qdd_ref")
+        if n_steps < 1:
+            raise ConfigurationError(f"n_steps must be >= 1, got {n_steps}")
+        saturated = np.zeros((self.n_robots, 8), dtype=int)
+        _, qd_start = self.joint_state()
+        tau = np.zeros((self.n_robots, 8))
+        for _ in range(n_steps):
+            q, qd = self.joint_state()
+            tau = self.inverse_dynamics(q, qd, qdd_ref)
+            clipped = np.clip(tau, -self.tau_max, self.tau_max)
+            saturated += np.abs(clipped - tau) > 0.0
+            tau = clipped
+            applied = tau - self.friction * qd
+            for body, tau_i in zip(self.robots, applied):
+                self._bc.setJointMotorControlArray(
+                    body, self.joint_indices, pybullet.TORQUE_CONTROL, forces=tau_i.tolist()
+                )
+            self._bc.stepSimulation()
+        _, qd_end = self.joint_state()
+        qdd_measured = (qd_end - qd_start) / (n_steps * self.dt)
+        return InnerLoopReport(torques=tau, saturated=saturated, qdd_measured=qdd_measured)
+
+    # ------------------------------------------------------------------ human and load
+    def set_human_points(self, points: np.ndarray) -> None:
+        """Pose the human's capsules on the skeleton ``points`` (n_o, 3)."""
+        points = np.asarray(points, dtype=float)
+        for body, cap in zip(self.human_bones, self.human_capsules, strict=True):
+            a, b = points[cap.i], points[cap.j]
+            self._bc.resetBasePositionAndOrientation(body, (a + b) / 2, _z_to(b - a))
+
+    def hide_human(self) -> None:
+        for body in self.human_bones:
+            self._bc.resetBasePositionAndOrientation(body, HIDDEN_POSITION, (0, 0, 0, 1))
+
+    def set_load_pose(
+        self, index: int, position: np.ndarray, quaternion: Sequence[float] = (0, 0, 0, 1)
+    ) -> None:
+        """Place load ``index``; loads are kinematic: their weight is not simulated."""
+        self._bc.resetBasePositionAndOrientation(
+            self.loads[index], np.asarray(position, dtype=float), quaternion
+        )
+
+    def min_human_robot_distance(self) -> float:
+        """True geometric distance between the human's capsules and any robot link (m).
+
+        Negative values are penetration depths; ``inf`` when there is no human.
+        """
+        best = np.inf
+        for bone in self.human_bones:
+            for robot in self.robots:
+                pts = self._bc.getClosestPoints(bone, robot, MAX_DISTANCE_QUERY)
+                if pts:
+                    best = min(best, min(pt[8] for pt in pts))
+        return float(best)
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, camera: CameraSpec = CameraSpec()) -> np.ndarray:
+        """An RGB image (H, W, 3) uint8 from a fixed camera, headless."""
+        bc = self._bc
+        view = bc.computeViewMatrixFromYawPitchRoll(
+            camera.target, camera.distance, camera.yaw, camera.pitch, 0.0, 2
+        )
+        proj = bc.computeProjectionMatrixFOV(
+            camera.fov_deg, camera.width / camera.height, 0.1, 100.0
+        )
+        _, _, rgba, _, _ = bc.getCameraImage(
+            camera.width, camera.height, view, proj, renderer=pybullet.ER_TINY_RENDERER
+        )
+        rgba = np.reshape(np.asarray(rgba, dtype=np.uint8), (camera.height, camera.width, 4))
+        return np.ascontiguousarray(rgba[:, :, :3])
+
+    # ------------------------------------------------------------------ lifecycle
+    @property
+    def n_bodies(self) -> int:
+        return self._bc.getNumBodies()
+
+    def close(self) -> None:
+        """Disconnect the client; calling it twice is harmless."""
+        if not self._closed:
+            self._bc.disconnect()
+            self._closed = True
+
+    def _check_joint_array(self, arr: np.ndarray, name: str) -> np.ndarray:
+        if self._closed:
+            raise StateError("the simulation is closed")
+        arr = np.asarray(arr, dtype=float)
+        if arr.shape != (self.n_robots, 8):
+            raise ConfigurationError(
+                f"{name} must have shape ({self.n_robots}, 8), got {arr.shape}"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise ConfigurationError(f"{name} contains NaN or inf")
+        return arr
+
+
+def _z_to(direction: np.ndarray) -> tuple[float, float, float, float]:
+    """Quaternion (x, y, z, w) rotating the z axis onto ``direction``."""
+    n = np.linalg.norm(direction)
+    if n < 1e-12:
+        return (0.0, 0.0, 0.0, 1.0)
+    d = direction / n
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(z, d)
+    s = np.linalg.norm(axis)
+    if s < 1e-12:
+        return (0.0, 0.0, 0.0, 1.0) if d[2] > 0 else (1.0, 0.0, 0.0, 0.0)
+    angle = np.arctan2(s, d[2])
+    axis = axis / s * np.sin(angle / 2)
+    return (float(axis[0]), float(axis[1]), float(axis[2]), float(np.cos(angle / 2)))

@@ -1,0 +1,126 @@
+"""Shield wrappers: the CBF safety filter in front of any policy.
+
+``CBFShield`` wraps a Gymnasium env that provides the shield interface
+(``shield_state``, ``set_control_filter``, ``action_to_physical``,
+``physical_to_action`` on ``env.unwrapped``). It installs the filter as the
+env's control-tick hook, so the QP runs every control tick on the held policy
+action, and adds ``info["shield"]`` to every step, keeping every other key.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from shields.cbf import CBFParams
+from shields.errors import IncompatibleEnvError
+from shields.filter import STATUSES, SafetyFilter, ShieldReport
+from shields.qp import SolveFn
+
+REQUIRED_METHODS = (
+    "shield_state", "set_control_filter", "action_to_physical", "physical_to_action",
+)
+_SEVERITY = {status: rank for rank, status in enumerate(STATUSES)}
+
+
+def check_shieldable(env: Any) -> None:
+    """Raise IncompatibleEnvError (a TypeError) if ``env`` lacks the shield interface."""
+    missing = [m for m in REQUIRED_METHODS if not callable(getattr(env, m, None))]
+    if missing:
+        raise IncompatibleEnvError(
+            f"{type(env).__name__} cannot be shielded: it lacks {missing} "
+            "(see docs/ARCHITECTURE.md, 'The shield interface')"
+        )
+
+
+def summarize_reports(reports: Sequence[ShieldReport]) -> dict[str, Any]:
+    """One step's ``info["shield"]`` from the reports of its control ticks.
+
+    status is the worst tick's, slack and correction the largest, solve_time_s
+    the sum, active the union of the active rows.
+    """
+    if not reports:
+        return {
+            "status": "optimal", "slack": 0.0, "correction": 0.0, "solve_time_s": 0.0,
+            "active": [], "ticks": 0, "status_counts": dict.fromkeys(STATUSES, 0),
+            "fallback_reason": None,
+        }
+    worst = max(reports, key=lambda r: _SEVERITY[r.status])
+    counts = dict.fromkeys(STATUSES, 0)
+    for r in reports:
+        counts[r.status] += 1
+    return {
+        "status": worst.status,
+        "slack": float(max(r.slack for r in reports)),
+        "correction": float(max(r.correction for r in reports)),
+        "solve_time_s": float(sum(r.solve_time_s for r in reports)),
+        "filter_time_s": float(sum(r.filter_time_s for r in reports)),
+        "active": sorted({name for r in reports for name in r.active}),
+        "ticks": len(reports),
+        "status_counts": counts,
+        "fallback_reason": worst.fallback_reason,
+        "field_margin": float(reports[-1].field_margin),
+    }
+
+
+class CBFShield(gym.Wrapper):
+    """Filter every action of any policy through the CBF trajectory-scaling QP.
+
+    Args:
+        env: an env whose ``unwrapped`` provides the shield interface.
+        params: CBF gains and solver settings; keyword overrides of
+            :class:`shields.cbf.CBFParams` may be given instead (``gamma_F=2.0``).
+        solve: optional solver injection (tests, custom backends).
+
+    Raises:
+        IncompatibleEnvError (TypeError): the env does not provide the interface.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        params: CBFParams | None = None,
+        *,
+        solve: SolveFn | None = None,
+        **overrides: Any,
+    ) -> None:
+        check_shieldable(env.unwrapped)
+        super().__init__(env)
+        if params is not None and overrides:
+            raise TypeError("give either params or keyword overrides, not both")
+        self.params = params if params is not None else CBFParams(**overrides)
+        self.filter = SafetyFilter(self.params, solve=solve)
+        self.tick_reports: list[ShieldReport] = []
+        env.unwrapped.set_control_filter(self._on_control_tick)
+
+    def _on_control_tick(self, state, c_ddot: float, delta_u: np.ndarray):
+        result = self.filter.filter(state, c_ddot, delta_u)
+        self.tick_reports.append(result.report)
+        # The QP's action-box rows hold to the solver tolerance; clip the last ulps
+        # in physical units (a float32 round trip would cost far more than that).
+        c_max, du_max = state.c_ddot_max, state.delta_u_max
+        return float(np.clip(result.c_ddot, -c_max, c_max)), np.clip(
+            result.delta_u, -du_max, du_max
+        )
+
+    def reset(self, **kwargs):
+        self.tick_reports = []
+        obs, info = self.env.reset(**kwargs)
+        info = dict(info)
+        info["shield"] = summarize_reports([])
+        return obs, info
+
+    def step(self, action):
+        self.tick_reports = []
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info = dict(info)
+        info["shield"] = summarize_reports(self.tick_reports)
+        info["shield"]["fallback_total"] = int(self.filter.counts["fallback"])
+        return obs, reward, terminated, truncated, info
+
+    def close(self):
+        self.env.unwrapped.set_control_filter(None)
+        super().close()
