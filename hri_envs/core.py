@@ -32,6 +32,10 @@ from shields.state import ShieldState
 
 ControlFilter = Callable[[ShieldState, float, np.ndarray], tuple[float, np.ndarray]]
 HUMAN_MODES = ("scripted", "velocity", "none")
+# Bound (m) on how much closer two surfaces can be than a skeleton point is to a segment
+# axis: the platform box's half-diagonal (0.64 m), the thickest capsule (0.16 m) and half
+# the longest bone (0.22 m), with margin.
+SURFACE_SLACK = 1.2
 
 
 @dataclass(frozen=True)
@@ -255,6 +259,7 @@ class TransportCore:
         self._place_bodies()
         h = self._human_state
         if h is None:
+            self.field_eval = None
             self.field_value, self.field_per_robot = np.inf, np.full(self.n_robots, np.inf)
             self.frozen_rate = 0.0
             self.min_distance = np.inf
@@ -264,17 +269,40 @@ class TransportCore:
             kin.seg_p0, kin.seg_p1, kin.seg_v0, kin.seg_v1,
             h.positions, h.velocities, h.accelerations, m_h=s.m_h, f_min=s.f_min,
         )
+        self.field_eval = ev
         self.field_value, self.field_per_robot = float(ev.value), np.asarray(ev.per_robot)
-        # dF/dt with the human frozen: the part of the field's change the robots cause.
-        frozen = evaluate_field(
-            kin.seg_p0, kin.seg_p1, kin.seg_v0, kin.seg_v1,
-            h.positions, np.zeros_like(h.velocities), np.zeros_like(h.accelerations),
-            m_h=s.m_h, f_min=s.f_min,
-        )
-        a0 = np.einsum("nlij,nj->nli", kin.seg_jac0, qdd_applied) + kin.seg_jdqd0
-        a1 = np.einsum("nlij,nj->nli", kin.seg_jac1, qdd_applied) + kin.seg_jdqd1
-        self.frozen_rate = float(frozen.rate(a0, a1))
-        self.min_distance = self.sim.min_human_robot_distance()
+        self.frozen_rate = 0.0
+        if self._is_violation(self.field_value):
+            # dF/dt with the human frozen: the part of the field's change the robots
+            # cause (DESIGN.md 5). Only a violating tick needs it.
+            frozen = evaluate_field(
+                kin.seg_p0, kin.seg_p1, kin.seg_v0, kin.seg_v1,
+                h.positions, np.zeros_like(h.velocities), np.zeros_like(h.accelerations),
+                m_h=s.m_h, f_min=s.f_min,
+            )
+            a0 = np.einsum("nlij,nj->nli", kin.seg_jac0, qdd_applied) + kin.seg_jdqd0
+            a1 = np.einsum("nlij,nj->nli", kin.seg_jac1, qdd_applied) + kin.seg_jdqd1
+            self.frozen_rate = float(frozen.rate(a0, a1))
+        self.min_distance = self.sim.min_human_robot_distance(self._candidate_robots(h))
+
+    def _candidate_robots(self, h: HumanState) -> list[int]:
+        """Robots that can hold the closest point to the human.
+
+        The distance from the skeleton points to a robot's segment axes bounds the
+        true surface distance within the links' and capsules' radii, so a robot
+        farther than the nearest one by more than that slack cannot be closest.
+        """
+        p0, d = self.kin.seg_p0, self.kin.seg_p1 - self.kin.seg_p0
+        rel = h.positions[None, None] - p0[:, :, None]                  # (N, L, n_o, 3)
+        s = np.clip(np.einsum("nlok,nlk->nlo", rel, d) / np.maximum(
+            np.einsum("nlk,nlk->nl", d, d), 1e-12)[..., None], 0.0, 1.0)
+        gap = np.linalg.norm(rel - s[..., None] * d[:, :, None], axis=-1).min(axis=(1, 2))
+        return np.flatnonzero(gap <= gap.min() + SURFACE_SLACK).tolist()
+
+    def _is_violation(self, value: float) -> bool:
+        """A tick with F-bar < F-bar_min (relative tolerance, DESIGN.md 5)."""
+        s = self.safety
+        return bool(value < s.field_min * (1.0 - s.violation_rtol))
 
     def _current_human(self) -> HumanState | None:
         if self._human is None:
@@ -324,7 +352,7 @@ class TransportCore:
             field_min=self.safety.field_min, dt=self.dt,
             c_ddot_max=self.action_scale.c_ddot_max,
             delta_u_max=np.asarray(self.action_scale.delta_u_max),
-            m_h=self.safety.m_h, f_min=self.safety.f_min,
+            m_h=self.safety.m_h, f_min=self.safety.f_min, field=self.field_eval,
         )
 
     def safety_state(self) -> dict[str, np.ndarray]:
@@ -352,8 +380,7 @@ class TransportCore:
         return self._clik.error
 
     def _record(self, c_ddot, delta_u, qdd_ref, qdd_measured, report, filtered=False):
-        s = self.safety
-        violation = bool(self.field_value < s.field_min * (1.0 - s.violation_rtol))
+        violation = self._is_violation(self.field_value)
         err = self._clik.error.reshape(self.n_robots, 6)
         return TickRecord(
             t=self.t, c=self.c, c_dot=self.c_dot, c_ddot=float(c_ddot),

@@ -122,6 +122,8 @@ class BulletWorld:
         self._link_index = self._find_links(self.robots[0])
         self.human_capsules = tuple(human_capsules)
         self.human_bones = [self._add_capsule(c) for c in self.human_capsules]
+        self._bone_i = np.array([c.i for c in self.human_capsules], dtype=int)
+        self._bone_j = np.array([c.j for c in self.human_capsules], dtype=int)
         self.loads = [self._add_load() for _ in range(n_loads)]
         for xy in (stations or {}).values():
             self._add_station_marker(xy)
@@ -268,9 +270,10 @@ class BulletWorld:
     def set_human_points(self, points: np.ndarray) -> None:
         """Pose the human's capsules on the skeleton ``points`` (n_o, 3)."""
         points = np.asarray(points, dtype=float)
-        for body, cap in zip(self.human_bones, self.human_capsules, strict=True):
-            a, b = points[cap.i], points[cap.j]
-            self._bc.resetBasePositionAndOrientation(body, (a + b) / 2, _z_to(b - a))
+        a, b = points[self._bone_i], points[self._bone_j]
+        centres, quats = ((a + b) / 2).tolist(), _z_to(b - a).tolist()
+        for body, centre, quat in zip(self.human_bones, centres, quats, strict=True):
+            self._bc.resetBasePositionAndOrientation(body, centre, quat)
 
     def hide_human(self) -> None:
         for body in self.human_bones:
@@ -284,14 +287,16 @@ class BulletWorld:
             self.loads[index], np.asarray(position, dtype=float), quaternion
         )
 
-    def min_human_robot_distance(self) -> float:
-        """True geometric distance between the human's capsules and any robot link (m).
+    def min_human_robot_distance(self, robots: Sequence[int] | None = None) -> float:
+        """True geometric distance between the human's capsules and robot links (m).
 
-        Negative values are penetration depths; ``inf`` when there is no human.
+        Over every robot, or the given robot indices only. Negative values are
+        penetration depths; ``inf`` when there is no human.
         """
+        bodies = self.robots if robots is None else [self.robots[i] for i in robots]
         best = np.inf
         for bone in self.human_bones:
-            for robot in self.robots:
+            for robot in bodies:
                 pts = self._bc.getClosestPoints(bone, robot, MAX_DISTANCE_QUERY)
                 if pts:
                     best = min(best, min(pt[8] for pt in pts))
@@ -337,17 +342,14 @@ class BulletWorld:
         return arr
 
 
-def _z_to(direction: np.ndarray) -> tuple[float, float, float, float]:
-    """Quaternion (x, y, z, w) rotating the z axis onto ``direction``."""
-    n = np.linalg.norm(direction)
-    if n < 1e-12:
-        return (0.0, 0.0, 0.0, 1.0)
-    d = direction / n
-    z = np.array([0.0, 0.0, 1.0])
-    axis = np.cross(z, d)
-    s = np.linalg.norm(axis)
-    if s < 1e-12:
-        return (0.0, 0.0, 0.0, 1.0) if d[2] > 0 else (1.0, 0.0, 0.0, 0.0)
-    angle = np.arctan2(s, d[2])
-    axis = axis / s * np.sin(angle / 2)
-    return (float(axis[0]), float(axis[1]), float(axis[2]), float(np.cos(angle / 2)))
+def _z_to(directions: np.ndarray) -> np.ndarray:
+    """Quaternions (x, y, z, w), (K, 4), rotating the z axis onto each of ``directions`` (K, 3).
+
+    q = (z x d, 1 + z.d) normalised is the half-way rotation; it degenerates only for
+    d = -z, where any half turn about a horizontal axis does.
+    """
+    d = directions / np.maximum(np.linalg.norm(directions, axis=1, keepdims=True), 1e-12)
+    quat = np.column_stack([-d[:, 1], d[:, 0], np.zeros(len(d)), 1.0 + d[:, 2]])
+    flip = quat[:, 3] < 1e-9
+    quat[flip] = (1.0, 0.0, 0.0, 0.0)
+    return quat / np.linalg.norm(quat, axis=1, keepdims=True)

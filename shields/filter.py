@@ -55,8 +55,29 @@ class FieldLike(Protocol):
 FieldFn = Callable[[ShieldState], FieldLike]
 
 
+@dataclass(frozen=True)
+class _NoHuman:
+    """The field of an empty cell: infinitely safe, insensitive to the robots."""
+
+    value: float
+    W0: np.ndarray
+    W1: np.ndarray
+    w: float
+
+
+def no_human_field(state: ShieldState) -> FieldLike:
+    """:class:`_NoHuman` shaped like the state's segments (a cell with no human)."""
+    zeros = np.zeros_like(state.seg_p0)
+    return _NoHuman(math.inf, zeros, zeros, 0.0)
+
+
 def evaluate_state_field(state: ShieldState) -> FieldLike:
-    """Default field: :func:`shields.field.evaluate_field` on the state's arrays."""
+    """Default field: the env's evaluation if it attached one, else
+    :func:`shields.field.evaluate_field` on the state's arrays."""
+    if state.field is not None:
+        return state.field
+    if state.human_p.shape[0] == 0:
+        return no_human_field(state)
     from shields.field import evaluate_field  # local: keeps this module importable alone
 
     return evaluate_field(

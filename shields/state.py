@@ -9,6 +9,7 @@ human points. Units are SI (m, rad, s, N, N m).
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
@@ -43,6 +44,9 @@ class ShieldState:
         c_ddot_max: action bound |c_ddot| <= c_ddot_max.
         delta_u_max: action bound |delta_u| <= delta_u_max, (J,).
         m_h, f_min: safety-field parameters (eq. 15).
+        field: optionally, the env's own ``shields.field.evaluate_field`` result for
+            exactly these arrays, so the shield does not compute it twice; ``None``
+            makes the shield evaluate it.
     """
 
     q: np.ndarray
@@ -75,6 +79,7 @@ class ShieldState:
     delta_u_max: np.ndarray
     m_h: float = 0.1
     f_min: float = 0.1
+    field: Any = None
 
     @property
     def n_robots(self) -> int:
@@ -118,6 +123,8 @@ class ShieldState:
                     )
                 if not np.isfinite(arr).all():
                     raise ShieldConfigError(f"ShieldState.{f.name} contains NaN or inf")
+            elif f.name == "field":
+                continue
             elif not np.isfinite(value):
                 raise ShieldConfigError(f"ShieldState.{f.name} is not finite: {value}")
         return self
