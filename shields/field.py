@@ -227,7 +227,11 @@ def _speed_breaks(vv: np.ndarray, m_h: float, width: float) -> tuple[np.ndarray,
     a = np.maximum(vv[2], D_EPS * D_EPS)  # (1e-9 m/s)^2: constant speed below
     s_v = vv[1] * (-0.5) / a
     v_min2 = np.maximum(vv[0] - a * s_v * s_v, 0.0)
-    dips = v_min2 < m_h * m_h  # the speed goes below m_h somewhere on the segment's line
+    # The speed goes below m_h somewhere on the segment's line, on a segment that is not
+    # all but still: there m <= M_C3 x^3 and m' <= M_D x^2 with x < STILL_FRACTION, far
+    # below the quadrature tolerance, so grading around its slowest point buys nothing.
+    v_max2 = np.maximum(vv[0], vv[0] + vv[1] + vv[2])  # |pdot|^2 is convex in s
+    dips = (v_min2 < m_h * m_h) & (v_max2 > (STILL_FRACTION * m_h) ** 2)
     if not (dips & (vv[2] > 0)).any():  # |pdot| never crosses m_h: its sign at s = 0 holds
         return _NO_BREAKS.repeat(vv.shape[1], axis=1), bool((vv[0] < m_h * m_h).any())
     gap = np.sqrt((m_h * m_h - np.minimum(v_min2, m_h * m_h)) / a)
@@ -246,6 +250,7 @@ def _speed_breaks(vv: np.ndarray, m_h: float, width: float) -> tuple[np.ndarray,
 
 
 _NO_BREAKS = np.array([[0.0], [1.0]])
+STILL_FRACTION = 1e-4  # |pdot| / m_h below which a whole segment counts as still
 _MAX_LEVELS = 7  # grading k < 7: beyond c sinh(6 width) the near-singularity is negligible
 
 
