@@ -213,10 +213,11 @@ class TransportCore:
             raise TypeError("the control filter must be callable or None")
         self._filter = fn
 
-    def set_human_velocity(self, velocity: np.ndarray) -> None:
+    def set_human_velocity(self, velocity: np.ndarray) -> np.ndarray:
+        """Command the velocity human (m/s); returns the command after norm clipping."""
         if self._velocity_human is None:
             raise ConfigurationError("set_human_velocity needs human='velocity'")
-        self._velocity_human.set_velocity(np.asarray(velocity, dtype=float))
+        return self._velocity_human.set_velocity(np.asarray(velocity, dtype=float))
 
     # ------------------------------------------------------------------ one tick
     def tick(self, c_ddot: float, delta_u: np.ndarray) -> TickRecord:

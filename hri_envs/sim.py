@@ -15,6 +15,8 @@ what the simulated plant feels.
 
 from __future__ import annotations
 
+import os
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -110,6 +112,13 @@ class BulletWorld:
         self.dt = 1.0 / physics_hz
         self.tau_max = np.asarray(tau_max, dtype=float)
         self.friction = np.asarray(friction, dtype=float)
+        if gui and not _display_available():
+            # PyBullet's GUI without an X server prints "cannot connect to X server"
+            # and then blocks forever instead of failing.
+            raise ConfigurationError(
+                "the PyBullet GUI needs a display (DISPLAY is not set); use DIRECT mode "
+                "(gui=False, render_mode='rgb_array') on a headless machine"
+            )
         self._bc = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
         self._closed = False
         bc = self._bc
@@ -340,6 +349,13 @@ class BulletWorld:
         if not np.all(np.isfinite(arr)):
             raise ConfigurationError(f"{name} contains NaN or inf")
         return arr
+
+
+def _display_available() -> bool:
+    """Whether a GUI window can open: always off Linux, with an X or Wayland display on it."""
+    if not sys.platform.startswith("linux"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def _z_to(directions: np.ndarray) -> np.ndarray:

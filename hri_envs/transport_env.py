@@ -13,21 +13,22 @@ scaled affinely to ``c_ddot = 10 a[0]`` s/s^2 and
 Out-of-range actions are clipped to the box; NaN, inf or a wrong shape raise
 ValueError. The action is held for ``control_hz / policy_hz`` control ticks.
 
-Observation: ``Box(-inf, inf, (119,), float32)``, in this order:
+Observation: ``Box(low, high, (119,), float32)``, in this order, every entry
+clipped to its bound (finite bounds, ``hri_envs.views.team_observation_bounds``):
 
-====================  ====  ==================================================
-slice                 size  content
-====================  ====  ==================================================
-``[0:18]``            18    arm joints j1..j6 of robots 0..2 (rad)
-``[18:24]``           6     platform x, y relative to the load centroid (m)
-``[24:48]``           24    joint velocities (m/s, rad/s), robot-major
-``[48:50]``           2     c / T (task progress), c_dot
-``[50:68]``           18    task tracking error sigma_r - sigma (mm, mrad)
-``[68:113]``          45    15 human points relative to the load centroid (m)
-``[113:115]``         2     human pelvis planar velocity (m/s)
-``[115:116]``         1     safety margin (F - F_min) / F_min, clipped to [-1, 10]
-``[116:119]``         3     per-robot field F_i / F_min, clipped to [0, 10]
-====================  ====  ==================================================
+====================  ====  ================================================  ============
+slice                 size  content                                           bound
+====================  ====  ================================================  ============
+``[0:18]``            18    arm joints j1..j6 of robots 0..2 (rad)            joint limits
+``[18:24]``           6     platform x, y relative to the load centroid (m)   +-100
+``[24:48]``           24    joint velocities (m/s, rad/s), robot-major        +-100
+``[48:50]``           2     c / T (task progress), c_dot                      [-1, 2], +-10
+``[50:68]``           18    task tracking error sigma_r - sigma (mm, mrad)    +-1e4
+``[68:113]``          45    15 human points relative to the load centroid (m) +-100
+``[113:115]``         2     human pelvis planar velocity (m/s)                +-10
+``[115:116]``         1     safety margin (F - F_min) / F_min                 [-1, 10]
+``[116:119]``         3     per-robot field F_i / F_min                       [0, 10]
+====================  ====  ================================================  ============
 
 Without a human the human entries are 0 and the margins their clip maxima.
 
@@ -42,7 +43,6 @@ task completes) and ``contact`` (penalty on human-robot contact).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
@@ -51,26 +51,37 @@ from hri_envs.cell import WorkCell
 from hri_envs.core import Rates, SafetySpec, TickRecord, TransportCore
 from hri_envs.errors import StateError
 from hri_envs.sim import CameraSpec
+from hri_envs.views import (
+    FIELD_CLIP,
+    MARGIN_CLIP,
+    N_ACTION,
+    OBS_C_DOT,
+    OBS_DIM,
+    OBS_MARGIN,
+    TRACKING_SCALE,
+    RewardWeights,
+    delta_u_scale,
+    is_terminal,
+    physical_to_team_action,
+    run_policy_step,
+    step_info,
+    task_reward_terms,
+    team_action_to_physical,
+    team_observation,
+    team_observation_bounds,
+)
 
-N_ACTION = 25
-OBS_DIM = 119
-OBS_C_DOT = 49  # index of c_dot in the observation (see the table above)
-OBS_MARGIN = 115  # index of (F - F_min) / F_min
-TRACKING_SCALE = 1000.0  # m -> mm, rad -> mrad in the observation
-MARGIN_CLIP = (-1.0, 10.0)
-FIELD_CLIP = (0.0, 10.0)
-
-
-@dataclass(frozen=True)
-class RewardWeights:
-    """Weights of the reward terms (see the module docstring)."""
-
-    progress: float = 1.0
-    violation: float = 1.0
-    effort: float = 0.01
-    tracking: float = 1.0
-    completion: float = 10.0
-    contact: float = 10.0
+__all__ = [
+    "FIELD_CLIP",
+    "MARGIN_CLIP",
+    "N_ACTION",
+    "OBS_C_DOT",
+    "OBS_DIM",
+    "OBS_MARGIN",
+    "TRACKING_SCALE",
+    "CooperativeTransportEnv",
+    "RewardWeights",
+]
 
 
 class CooperativeTransportEnv(gym.Env):
@@ -135,10 +146,10 @@ class CooperativeTransportEnv(gym.Env):
         self.terminate_on_contact = bool(terminate_on_contact)
         self.reward_weights = reward_weights or RewardWeights()
         self.camera = camera or CameraSpec()
-        scale = self.core.action_scale
-        self._delta_u_max = np.tile(np.asarray(scale.delta_u_max), (self.core.n_robots, 1))
+        self._delta_u_max = delta_u_scale(self.core)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (N_ACTION,), np.float32)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
+        obs_low, obs_high = team_observation_bounds(self.core)
+        self.observation_space = gym.spaces.Box(obs_low, obs_high, (OBS_DIM,), np.float32)
         self._episode_over = True
         self._started = False
 
@@ -150,18 +161,11 @@ class CooperativeTransportEnv(gym.Env):
 
     def action_to_physical(self, action: np.ndarray) -> tuple[float, np.ndarray]:
         """Normalised action (25,) -> (c_ddot, delta_u (N, 8)) in physical units."""
-        a = self._check_action(action)
-        return float(a[0] * self.core.action_scale.c_ddot_max), a[1:].reshape(
-            self.core.n_robots, 8
-        ) * self._delta_u_max
+        return team_action_to_physical(self.core, self._check_action(action), self._delta_u_max)
 
     def physical_to_action(self, c_ddot: float, delta_u: np.ndarray) -> np.ndarray:
         """(c_ddot, delta_u (N, 8)) -> normalised action (25,), float32."""
-        a = np.concatenate(
-            [[c_ddot / self.core.action_scale.c_ddot_max],
-             (np.asarray(delta_u) / self._delta_u_max).reshape(-1)]
-        )
-        return a.astype(np.float32)
+        return physical_to_team_action(self.core, c_ddot, delta_u, self._delta_u_max)
 
     def shield_state(self):
         """The current control tick's ``shields.state.ShieldState``."""
@@ -194,15 +198,9 @@ class CooperativeTransportEnv(gym.Env):
         if self._episode_over:
             raise StateError("the episode has ended: call reset() before step()")
         c_ddot, delta_u = self.action_to_physical(action)
-        records: list[TickRecord] = []
         c_before = self.core.c
-        for _ in range(self.core.rates.control_per_policy):
-            rec = self.core.tick(c_ddot, delta_u)
-            records.append(rec)
-            if (rec.contact and self.terminate_on_contact) or self.core.task_complete:
-                break
-        last = records[-1]
-        terminated = bool((last.contact and self.terminate_on_contact) or self.core.task_complete)
+        records = run_policy_step(self.core, c_ddot, delta_u, self.terminate_on_contact)
+        terminated = is_terminal(self.core, records[-1], self.terminate_on_contact)
         truncated = bool(not terminated and self.core.t >= self.max_episode_time - 1e-9)
         terms = self._reward_terms(records, c_before, terminated)
         self._episode_over = terminated or truncated
@@ -229,75 +227,12 @@ class CooperativeTransportEnv(gym.Env):
         return np.clip(a, -1.0, 1.0)
 
     def _reward_terms(self, records, c_before: float, terminated: bool) -> dict[str, float]:
-        w = self.reward_weights
-        du = np.array([r.delta_u / self._delta_u_max for r in records])
-        last = records[-1]
-        return {
-            "progress": w.progress * float(self.core.c - c_before),
-            "violation": -w.violation * float(np.mean([r.violation for r in records])),
-            "effort": -w.effort * float(np.mean(du**2)),
-            "tracking": -w.tracking * float(last.tracking_error_pos),
-            "completion": w.completion * float(self.core.task_complete),
-            "contact": -w.contact * float(last.contact),
-        }
+        return task_reward_terms(
+            self.core, records, c_before, self.reward_weights, self._delta_u_max
+        )
 
     def _observation(self) -> np.ndarray:
-        core = self.core
-        centroid = core.centroid
-        h = core.human_state
-        f_min = core.safety.field_min
-        if h is None:
-            human_rel, human_vel = np.zeros(45), np.zeros(2)
-        else:
-            human_rel = (h.positions - centroid).reshape(-1)
-            human_vel = np.asarray(h.pelvis_velocity)
-        obs = np.concatenate(
-            [
-                core.q[:, 2:].reshape(-1),
-                (core.q[:, :2] - centroid[:2]).reshape(-1),
-                core.qd.reshape(-1),
-                [core.c / core.trajectory.duration, core.c_dot],
-                TRACKING_SCALE * core.tracking_error,
-                human_rel,
-                human_vel,
-                [np.clip((core.field_value - f_min) / f_min, *MARGIN_CLIP)],
-                np.clip(core.field_per_robot / f_min, *FIELD_CLIP),
-            ]
-        )
-        return obs.astype(np.float32)
+        return team_observation(self.core)
 
     def _info(self, records: list[TickRecord], reward_terms: dict[str, float]) -> dict:
-        core = self.core
-        last = records[-1]
-        info = {
-            "t": core.t,
-            "safety_field": float(last.safety_field),
-            "safety_field_min": float(core.safety.field_min),
-            "safety_margin_min": float(
-                min(r.safety_field for r in records) - core.safety.field_min
-            ),
-            "cost": float(any(r.violation for r in records)),
-            "violation_ticks": int(sum(r.violation for r in records)),
-            "robot_caused_violation": bool(any(r.robot_caused_violation for r in records)),
-            "robot_caused_violation_ticks": int(
-                sum(r.robot_caused_violation for r in records)
-            ),
-            "min_distance": float(min(r.min_distance for r in records)),
-            "contact": bool(last.contact),
-            "joint_positions": core.q.copy(),
-            "joint_velocities": core.qd.copy(),
-            "joint_accelerations": last.qdd_measured.copy(),
-            "joint_torques": last.torques.copy(),
-            "torque_saturations": int(sum(r.saturated for r in records)),
-            "c": float(core.c),
-            "c_dot": float(core.c_dot),
-            "c_ddot": float(last.c_ddot),
-            "task_progress": float(min(core.c / core.trajectory.duration, 1.0)),
-            "task_complete": bool(core.task_complete),
-            "tracking_error_pos": float(last.tracking_error_pos),
-            "tracking_error_rot": float(last.tracking_error_rot),
-            "control_ticks": len(records) if reward_terms else 0,
-        }
-        for name, value in reward_terms.items():
-            info[f"reward_{name}"] = value
-        return info
+        return step_info(self.core, records, reward_terms)

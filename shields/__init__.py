@@ -2,11 +2,15 @@
 
     from shields import CBFShield
     env = CBFShield(gym.make("hri_envs/CooperativeTransport-v0"))
+
+    from shields import ParallelCBFShield
+    penv = ParallelCBFShield(hri_envs.cooperative_transport_v0.parallel_env())
 """
 
 from shields.cbf import CBFParams
 from shields.errors import IncompatibleEnvError, ShieldConfigError, ShieldError
 from shields.filter import SafetyFilter, ShieldReport
+from shields.parallel import ParallelCBFShield
 from shields.state import ShieldState
 from shields.wrappers import CBFShield
 
@@ -14,6 +18,7 @@ __all__ = [
     "CBFParams",
     "CBFShield",
     "IncompatibleEnvError",
+    "ParallelCBFShield",
     "SafetyFilter",
     "ShieldConfigError",
     "ShieldError",

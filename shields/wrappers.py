@@ -5,6 +5,8 @@
 ``physical_to_action`` on ``env.unwrapped``). It installs the filter as the
 env's control-tick hook, so the QP runs every control tick on the held policy
 action, and adds ``info["shield"]`` to every step, keeping every other key.
+The PettingZoo counterpart, ``shields.parallel.ParallelCBFShield``, shares
+:func:`filter_control_tick` and :func:`step_shield_info`.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from shields.cbf import CBFParams
 from shields.errors import IncompatibleEnvError
 from shields.filter import STATUSES, SafetyFilter, ShieldReport
 from shields.qp import SolveFn
+from shields.state import ShieldState
 
 REQUIRED_METHODS = (
     "shield_state", "set_control_filter", "action_to_physical", "physical_to_action",
@@ -66,6 +69,35 @@ def summarize_reports(reports: Sequence[ShieldReport]) -> dict[str, Any]:
     }
 
 
+def filter_control_tick(
+    flt: SafetyFilter,
+    reports: list[ShieldReport],
+    state: ShieldState,
+    c_ddot: float,
+    delta_u: np.ndarray,
+) -> tuple[float, np.ndarray]:
+    """One control tick of a shield wrapper: filter, record the report, clip to the box.
+
+    The body of the control-tick hook that :class:`CBFShield` and
+    :class:`shields.parallel.ParallelCBFShield` install with ``set_control_filter``.
+    """
+    result = flt.filter(state, c_ddot, delta_u)
+    reports.append(result.report)
+    # The QP's action-box rows hold to the solver tolerance; clip the last ulps
+    # in physical units (a float32 round trip would cost far more than that).
+    c_max, du_max = state.c_ddot_max, state.delta_u_max
+    return float(np.clip(result.c_ddot, -c_max, c_max)), np.clip(
+        result.delta_u, -du_max, du_max
+    )
+
+
+def step_shield_info(flt: SafetyFilter, reports: Sequence[ShieldReport]) -> dict[str, Any]:
+    """``info["shield"]`` of one step: :func:`summarize_reports` plus ``fallback_total``."""
+    summary = summarize_reports(reports)
+    summary["fallback_total"] = int(flt.counts["fallback"])
+    return summary
+
+
 class CBFShield(gym.Wrapper):
     """Filter every action of any policy through the CBF trajectory-scaling QP.
 
@@ -97,14 +129,7 @@ class CBFShield(gym.Wrapper):
         env.unwrapped.set_control_filter(self._on_control_tick)
 
     def _on_control_tick(self, state, c_ddot: float, delta_u: np.ndarray):
-        result = self.filter.filter(state, c_ddot, delta_u)
-        self.tick_reports.append(result.report)
-        # The QP's action-box rows hold to the solver tolerance; clip the last ulps
-        # in physical units (a float32 round trip would cost far more than that).
-        c_max, du_max = state.c_ddot_max, state.delta_u_max
-        return float(np.clip(result.c_ddot, -c_max, c_max)), np.clip(
-            result.delta_u, -du_max, du_max
-        )
+        return filter_control_tick(self.filter, self.tick_reports, state, c_ddot, delta_u)
 
     def reset(self, **kwargs):
         self.tick_reports = []
@@ -117,8 +142,7 @@ class CBFShield(gym.Wrapper):
         self.tick_reports = []
         obs, reward, terminated, truncated, info = self.env.step(action)
         info = dict(info)
-        info["shield"] = summarize_reports(self.tick_reports)
-        info["shield"]["fallback_total"] = int(self.filter.counts["fallback"])
+        info["shield"] = step_shield_info(self.filter, self.tick_reports)
         return obs, reward, terminated, truncated, info
 
     def close(self):

@@ -1,0 +1,234 @@
+"""The ``hri`` command line: ``hri reproduce``, ``hri compare``, ``hri render``.
+
+Everything is written under ``--out``. Bad input (an unknown policy, a missing
+model file, ``--episodes 0``, an unwritable ``--out``) gets a one-line message
+on stderr and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import NoReturn
+
+EXIT_OK = 0
+EXIT_INPUT_ERROR = 2
+EXIT_INTERRUPTED = 130
+PROG = "hri"
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line on stderr (no usage block), exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_INPUT_ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+# ---------------------------------------------------------------------- argument types
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def seed_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
+
+
+# ---------------------------------------------------------------------- commands
+def _load_simulator_quietly() -> None:
+    """Import PyBullet with its start-up banner silenced (it would land in the table)."""
+    from agents.rollout import quiet_native_output
+
+    with quiet_native_output():
+        import pybullet  # noqa: F401
+
+
+def _print_files(files: dict[str, Path]) -> None:
+    print("\nwrote:")
+    for path in files.values():
+        print(f"  {path}")
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from agents.output import prepare_out_dir
+
+    out = prepare_out_dir(args.out)
+    _load_simulator_quietly()
+    from agents.reproduce import ReproduceConfig, reproduce, summary_table
+
+    config = ReproduceConfig(
+        out=out, duration_s=args.duration, seed=args.seed, progress=not args.no_progress
+    )
+    result = reproduce(config)
+    span = f"first {args.duration:g} s" if args.duration else "until the task completes"
+    print(f"Paper scenario (Sec. VI), PaperController at 100 Hz, {span}:\n")
+    print(summary_table(result.runs))
+    _print_files(result.files)
+    return EXIT_OK
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from agents.output import prepare_out_dir
+
+    out = prepare_out_dir(args.out)
+    _load_simulator_quietly()
+    from agents.compare import CompareConfig, compare
+    from agents.policy_loading import resolve_policy
+
+    config = CompareConfig(
+        policy=resolve_policy(args.policy), episodes=args.episodes, seed=args.seed, out=out,
+        duration_s=args.duration, terminate_on_contact=args.terminate_on_contact,
+        progress=not args.no_progress,
+    )
+    result = compare(config)
+    print(
+        f"policy {config.policy.label!r}, {config.episodes} paired episodes "
+        f"(seeds {config.seed}..{config.seed + config.episodes - 1}):\n"
+    )
+    print(result.table())
+    _print_files(result.files)
+    return EXIT_OK
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from agents.output import prepare_out_dir
+
+    out = prepare_out_dir(args.out)
+    _load_simulator_quietly()
+    from agents.render import RenderConfig, render_gif
+
+    config = RenderConfig(
+        out=out, duration_s=args.duration, seed=args.seed, progress=not args.no_progress
+    )
+    path = render_gif(config)
+    print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB)")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    """The ``hri`` parser with its three subcommands."""
+    from agents.render import DEFAULT_DURATION_S
+
+    common = OneLineParser(add_help=False)
+    common.add_argument("--out", required=True, metavar="DIR",
+                        help="directory for everything written (created if missing)")
+    common.add_argument("--seed", type=seed_int, default=0, metavar="S",
+                        help="reset seed (compare: of the first episode) (default: 0)")
+    common.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    parser = OneLineParser(
+        prog=PROG,
+        description="Human-multi-robot safety: reproduce the paper, compare policies "
+        "with and without the CBF shield, render the scenario.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    rep = sub.add_parser(
+        "reproduce", parents=[common], help="the paper's Sec. VI scenario and Figs. 2-4",
+        description="Run the paper's scenario with PaperController at 100 Hz, shielded and "
+        "unshielded; write per-tick CSVs, Figs. 2-4 and summary.json to --out.",
+    )
+    rep.add_argument("--duration", type=positive_seconds, metavar="SECONDS",
+                     help="stop after this many simulated seconds (default: until the task "
+                     "completes, ~64 s shielded)")
+    rep.set_defaults(handler=cmd_reproduce)
+
+    cmp_ = sub.add_parser(
+        "compare", parents=[common], help="paired episodes with and without the shield",
+        description="Run N paired episodes (seeds S..S+N-1, scripted human with jitter) of "
+        "a policy with and without the shield; write episodes.csv, summary.json and "
+        "compare.png to --out and print means with 95 % bootstrap CIs.",
+    )
+    cmp_.add_argument("--policy", default="paper", metavar="POLICY",
+                      help="paper, random, adversarial, or the path of a stable-baselines3 "
+                      "PPO/SAC model .zip (default: paper)")
+    cmp_.add_argument("--episodes", type=positive_int, default=10, metavar="N",
+                      help="paired episodes (default: 10)")
+    cmp_.add_argument("--duration", type=positive_seconds, metavar="SECONDS",
+                      help="truncate every episode after this many simulated seconds "
+                      "(default: 150)")
+    cmp_.add_argument("--terminate-on-contact", action="store_true",
+                      help="end an episode when the human touches a robot")
+    cmp_.set_defaults(handler=cmd_compare)
+
+    ren = sub.add_parser(
+        "render", parents=[common], help="a GIF of the shielded reproduction",
+        description="Film the shielded reproduction from a fixed camera, headless, one "
+        "frame every 0.2 s; write reproduction.gif to --out.",
+    )
+    ren.add_argument("--duration", type=positive_seconds, default=DEFAULT_DURATION_S,
+                     metavar="SECONDS",
+                     help=f"simulated seconds to film (default: {DEFAULT_DURATION_S:g})")
+    ren.set_defaults(handler=cmd_render)
+    return parser
+
+
+def _library_errors() -> tuple[type[BaseException], ...]:
+    """The exceptions that mean bad input or a bad environment, not a bug of ours."""
+    from agents.errors import AgentsError
+    from hri_envs.errors import HriEnvsError
+    from shields.errors import ShieldError
+
+    return (AgentsError, HriEnvsError, ShieldError, OSError)
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so the interpreter's final flush cannot fail again."""
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``hri`` with ``argv`` (default: ``sys.argv[1:]``); returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, or a usage error already printed
+        return exc.code if isinstance(exc.code, int) else EXIT_INPUT_ERROR
+    handler: Callable[[argparse.Namespace], int] = args.handler
+    try:
+        return handler(args)
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:  # `hri ... | head`: the reader left, nothing to report
+        _silence_stdout()
+        return EXIT_OK
+    except _library_errors() as exc:
+        print(f"{PROG} {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_INPUT_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())

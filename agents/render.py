@@ -1,0 +1,98 @@
+"""A GIF of the shielded reproduction from a fixed camera, rendered headless."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agents.progress import Progress
+from agents.rollout import EnvConfig, make_env, rollout
+
+FRAME_PERIOD_S = 0.2  # one frame every 0.2 simulated seconds, played in real time
+DEFAULT_DURATION_S = 20.0  # covers the first human encounter (t ~ 12-13 s)
+FRAME_WIDTH, FRAME_HEIGHT = 400, 300
+# Looking along +y from above the cell's centre: x to the right, all stations in view.
+CAMERA_TARGET = (0.0, 0.0, 0.0)
+CAMERA_DISTANCE = 14.5
+CAMERA_YAW = 0.0
+CAMERA_PITCH = -65.0
+GIF_NAME = "reproduction.gif"
+PALETTE_SIZE = 64
+TEXT_XY = (6, 4)
+TEXT_COLOR = (20, 20, 20)
+TEXT_WARN_COLOR = (200, 30, 30)
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Settings of ``hri render``.
+
+    Attributes:
+        out: output directory (must exist and be writable).
+        duration_s: simulated seconds to film; None: until the task completes.
+        seed: the env's reset seed.
+        progress: draw a progress bar.
+    """
+
+    out: Path
+    duration_s: float | None = DEFAULT_DURATION_S
+    seed: int = 0
+    progress: bool = True
+
+
+def _camera():
+    from hri_envs.sim import CameraSpec
+
+    return CameraSpec(
+        target=CAMERA_TARGET, distance=CAMERA_DISTANCE, yaw=CAMERA_YAW, pitch=CAMERA_PITCH,
+        width=FRAME_WIDTH, height=FRAME_HEIGHT,
+    )
+
+
+def annotate(frame: np.ndarray, text: str, warn: bool = False) -> np.ndarray:
+    """Write ``text`` in the top-left corner of an RGB frame."""
+    from PIL import Image, ImageDraw
+
+    image = Image.fromarray(frame)
+    ImageDraw.Draw(image).text(TEXT_XY, text, fill=TEXT_WARN_COLOR if warn else TEXT_COLOR)
+    return np.asarray(image)
+
+
+def render_gif(config: RenderConfig) -> Path:
+    """Film the shielded reproduction and write ``out/reproduction.gif``; returns its path."""
+    import imageio.v3 as iio
+
+    from agents.policies import PaperController
+    from agents.reproduce import CONTROL_HZ, SCENARIO_TIME_CAP_S
+
+    env = make_env(
+        EnvConfig(
+            shielded=True, policy_hz=CONTROL_HZ, terminate_on_contact=False,
+            max_episode_time=config.duration_s or SCENARIO_TIME_CAP_S,
+            render_mode="rgb_array", camera=_camera(),
+        )
+    )
+    every = max(1, round(FRAME_PERIOD_S * CONTROL_HZ))
+    total = config.duration_s or env.unwrapped.core.trajectory.duration
+    frames = []
+    try:
+        with Progress(total, "render", enabled=config.progress) as bar:
+            for step in rollout(env, PaperController(), seed=config.seed):
+                if step.index % every == 0 or step.done:
+                    info = step.info
+                    text = (
+                        f"t = {info['t']:5.1f} s   F = {info['safety_field']:6.1f}"
+                        f"   c_dot = {info['c_dot']:.2f}   shield: {info['shield']['status']}"
+                    )
+                    frames.append(annotate(env.render(), text, warn=info["c_dot"] < 1.0))
+                bar.update_to(step.info["t"] if config.duration_s else step.info["c"])
+    finally:
+        env.close()
+    path = config.out / GIF_NAME
+    iio.imwrite(
+        path, np.stack(frames), duration=FRAME_PERIOD_S * 1000.0, loop=0,
+        palettesize=PALETTE_SIZE,
+    )
+    return path

@@ -1,0 +1,364 @@
+"""The paper's Sec. VI scenario (Figs. 2-4), shielded and unshielded.
+
+The env runs with its defaults (scripted human on the paper's schedule,
+F-bar_min = 33) and PaperController at policy_hz = control_hz = 100 Hz, so one
+``env.step`` is one control tick, with ``terminate_on_contact=False`` so both
+runs cover the whole scenario.
+
+Acceleration bounds (the paper's Fig. 4). With the torques ``tau = M qdd + h``
+and ``|tau_j| <= tau_max_j``, joint j's acceleration, given the measured
+accelerations ``qdd_k`` of the other joints of the same robot, lies in::
+
+    [(-tau_max_j - h_j - sum_{k != j} M_jk qdd_k) / M_jj,
+     ( tau_max_j - h_j - sum_{k != j} M_jk qdd_k) / M_jj]
+
+with M, h from ``env.unwrapped.shield_state()`` at the START of the tick and qdd
+the acceleration measured over that tick (``info["joint_accelerations"]``).
+This is the exact per-joint slice of the torque rows the shield enforces (the
+shield keeps a reserve of ``CBFParams.torque_margin`` of tau_max).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.output import write_csv, write_json
+from agents.policies import PaperController
+from agents.progress import Progress
+from agents.rollout import (
+    C_DOT_SLOW_TOL,
+    NO_SHIELD_STATUS,
+    EnvConfig,
+    EpisodeMeter,
+    EpisodeMetrics,
+    Step,
+    control_period,
+    make_env,
+    rollout,
+)
+from agents.tables import fmt, format_table
+
+CONTROL_HZ = 100.0  # the env's default control rate; the policy runs at it here
+SCENARIO_TIME_CAP_S = 150.0  # the env's default truncation: the "until complete" safety net
+BASE_JOINTS: tuple[str, ...] = ("base_x", "base_y")
+JOINT_NAMES: tuple[str, ...] = ("base_x", "base_y", "j1", "j2", "j3", "j4", "j5", "j6")
+# A measured acceleration counts as outside its bound when it passes it by more than
+# ACCEL_TOL_FRACTION of the bound's half-width tau_max_j / M_jj (0.5 % of tau_max in
+# torque terms): the bound uses M, h at the tick's start, while they drift over the
+# tick's physics steps and the measurement is the tick's mean acceleration.
+ACCEL_TOL_FRACTION = 5e-3
+# "At its bound": the implied torque is at least this fraction of tau_max (the shield
+# itself stops at 1 - torque_margin = 98 %).
+AT_BOUND_FRACTION = 0.95
+RUN_NAMES: tuple[str, ...] = ("shielded", "unshielded")
+SECONDS_PER_MS = 1e-3
+P99 = 99.0
+
+TICK_COLUMNS: tuple[str, ...] = (
+    "t", "safety_field", "safety_field_min", "c", "c_dot", "c_ddot", "min_distance", "cost",
+    "violation", "robot_caused_violation", "task_progress", "tracking_error_pos",
+    "torque_saturations", "shield_status", "shield_slack", "shield_correction",
+    "shield_filter_time_s", "shield_active",
+)
+
+
+def accel_columns(n_robots: int) -> tuple[str, ...]:
+    """qdd_<r>_<j>, qdd_min_<r>_<j>, qdd_max_<r>_<j> for the base joints of every robot."""
+    return tuple(
+        f"{kind}_{r}_{joint}"
+        for r in range(n_robots)
+        for joint in BASE_JOINTS
+        for kind in ("qdd", "qdd_min", "qdd_max")
+    )
+
+
+def acceleration_bounds(
+    mass_matrix: np.ndarray, bias: np.ndarray, tau_max: np.ndarray, qdd: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-joint acceleration interval from the torque limits (module docstring).
+
+    Args:
+        mass_matrix: M per robot, (N, J, J).
+        bias: h per robot, (N, J).
+        tau_max: symmetric torque limits, (J,).
+        qdd: the accelerations of the other joints, (N, J).
+
+    Returns:
+        (qdd_min, qdd_max), each (N, J).
+    """
+    diag = np.einsum("njj->nj", mass_matrix)
+    coupling = np.einsum("njk,nk->nj", mass_matrix, qdd) - diag * qdd
+    return (-tau_max - bias - coupling) / diag, (tau_max - bias - coupling) / diag
+
+
+@dataclass(frozen=True)
+class AccelBoundStats:
+    """How the measured accelerations sit in their torque bounds over a run.
+
+    Attributes:
+        violations: (tick, robot, joint) samples outside the bound by more than the
+            tolerance, over all 8 joints.
+        base_violations: the same for the base joints only.
+        max_excess_fraction: the largest excess over a bound, as a fraction of its
+            half-width (negative: never reached).
+        base_at_bound_ticks: ticks with a base joint at >= AT_BOUND_FRACTION of tau_max.
+        tolerance_fraction: the tolerance, a fraction of the half-width tau_max / M_jj.
+    """
+
+    violations: int
+    base_violations: int
+    max_excess_fraction: float
+    base_at_bound_ticks: int
+    tolerance_fraction: float = ACCEL_TOL_FRACTION
+
+
+def accel_bound_stats(qdd: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> AccelBoundStats:
+    """Statistics of measured ``qdd`` against ``[lo, hi]``, arrays (ticks, N, J)."""
+    half = 0.5 * (hi - lo)
+    excess = np.maximum(qdd - hi, lo - qdd) / half
+    outside = excess > ACCEL_TOL_FRACTION
+    base = slice(0, len(BASE_JOINTS))
+    torque_fraction = np.abs(qdd - 0.5 * (hi + lo)) / half  # |tau_j| / tau_max_j
+    at_bound = (torque_fraction[:, :, base] >= AT_BOUND_FRACTION).any(axis=(1, 2))
+    return AccelBoundStats(
+        violations=int(outside.sum()),
+        base_violations=int(outside[:, :, base].sum()),
+        max_excess_fraction=float(excess.max()) if excess.size else math.nan,
+        base_at_bound_ticks=int(at_bound.sum()),
+    )
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """Settings of ``hri reproduce``.
+
+    Attributes:
+        out: output directory (must exist and be writable).
+        duration_s: truncate the scenario after this many simulated seconds;
+            None runs until the task completes.
+        seed: the env's reset seed.
+        progress: draw progress bars.
+    """
+
+    out: Path
+    duration_s: float | None = None
+    seed: int = 0
+    progress: bool = True
+
+    def env_config(self, shielded: bool) -> EnvConfig:
+        return EnvConfig(
+            shielded=shielded,
+            policy_hz=CONTROL_HZ,
+            terminate_on_contact=False,
+            max_episode_time=self.duration_s or SCENARIO_TIME_CAP_S,
+        )
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """One run of the scenario: its per-tick rows, its metrics and timings."""
+
+    name: str
+    rows: list[dict[str, Any]]
+    metrics: EpisodeMetrics
+    accel: AccelBoundStats
+    shield_time_mean_ms: float
+    shield_time_p99_ms: float
+    wall_time_s: float
+    n_robots: int
+
+    def column(self, name: str) -> np.ndarray:
+        """One numeric column of the tick rows."""
+        return np.array([row[name] for row in self.rows], dtype=float)
+
+    def summary(self) -> dict[str, Any]:
+        m = self.metrics
+        return {
+            "task_completion_time_s": m.completion_time_s,
+            "sim_time_s": m.sim_time_s,
+            "ticks": len(self.rows),
+            "min_field_margin": m.min_field_margin,
+            "violation_ticks": m.violation_ticks,
+            "robot_caused_violation_ticks": m.robot_caused_violation_ticks,
+            "min_distance_m": m.min_distance_m,
+            "time_c_dot_below_1_s": m.time_c_dot_below_1_s,
+            "accel_bound_violations": self.accel.violations,
+            "accel_bound_base_violations": self.accel.base_violations,
+            "accel_bound_max_excess_fraction": self.accel.max_excess_fraction,
+            "base_at_bound_ticks": self.accel.base_at_bound_ticks,
+            "torque_saturations": m.torque_saturations,
+            "shield_status_counts": m.status_counts,
+            "shield_tick_time_mean_ms": self.shield_time_mean_ms,
+            "shield_tick_time_p99_ms": self.shield_time_p99_ms,
+            "episode_return": m.episode_return,
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+def tick_row(step: Step) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.ndarray]:
+    """The CSV row of one control tick, and its (qdd, qdd_min, qdd_max) arrays (N, J)."""
+    info, state = step.info, step.state_before
+    if state is None:
+        raise ValueError("tick_row needs the state at the start of the tick")
+    shield = info.get("shield")
+    qdd = np.asarray(info["joint_accelerations"], dtype=float)
+    lo, hi = acceleration_bounds(state.mass_matrix, state.bias, state.tau_max, qdd)
+    row: dict[str, Any] = {
+        "t": info["t"],
+        "safety_field": info["safety_field"],
+        "safety_field_min": info["safety_field_min"],
+        "c": info["c"],
+        "c_dot": info["c_dot"],
+        "c_ddot": info["c_ddot"],
+        "min_distance": info["min_distance"],
+        "cost": info["cost"],
+        "violation": int(info["violation_ticks"] > 0),
+        "robot_caused_violation": int(info["robot_caused_violation"]),
+        "task_progress": info["task_progress"],
+        "tracking_error_pos": info["tracking_error_pos"],
+        "torque_saturations": info["torque_saturations"],
+        "shield_status": NO_SHIELD_STATUS if shield is None else shield["status"],
+        "shield_slack": math.nan if shield is None else shield["slack"],
+        "shield_correction": math.nan if shield is None else shield["correction"],
+        "shield_filter_time_s": math.nan if shield is None else shield["filter_time_s"],
+        "shield_active": "" if shield is None else ";".join(shield["active"]),
+    }
+    for r in range(qdd.shape[0]):
+        for j, joint in enumerate(BASE_JOINTS):
+            row[f"qdd_{r}_{joint}"] = qdd[r, j]
+            row[f"qdd_min_{r}_{joint}"] = lo[r, j]
+            row[f"qdd_max_{r}_{joint}"] = hi[r, j]
+    return row, qdd, lo, hi
+
+
+def run_scenario(
+    config: ReproduceConfig, shielded: bool, *, on_step: Callable[[Step], None] | None = None
+) -> RunResult:
+    """Run the scenario once and collect one row per control tick."""
+    name = RUN_NAMES[0] if shielded else RUN_NAMES[1]
+    env = make_env(config.env_config(shielded))
+    start = time.perf_counter()
+    try:
+        meter = EpisodeMeter(dt=control_period(env))
+        duration = env.unwrapped.core.trajectory.duration
+        total = config.duration_s or duration
+        rows, qdds, los, his = [], [], [], []
+        with Progress(total, name, enabled=config.progress) as bar:
+            for step in rollout(env, PaperController(), seed=config.seed, record_state=True):
+                meter.update(step)
+                row, qdd, lo, hi = tick_row(step)
+                rows.append(row)
+                qdds.append(qdd)
+                los.append(lo)
+                his.append(hi)
+                if on_step is not None:
+                    on_step(step)
+                # Until-complete runs fill the bar with task progress, truncated ones with time.
+                bar.update_to(step.info["t"] if config.duration_s else step.info["c"])
+        n_robots = int(env.unwrapped.core.n_robots)
+    finally:
+        env.close()
+    wall = time.perf_counter() - start
+    times = np.array([row["shield_filter_time_s"] for row in rows], dtype=float)
+    has_times = shielded and times.size > 0
+    return RunResult(
+        name=name,
+        rows=rows,
+        metrics=meter.result(),
+        accel=accel_bound_stats(np.array(qdds), np.array(los), np.array(his)),
+        shield_time_mean_ms=float(times.mean() / SECONDS_PER_MS) if has_times else math.nan,
+        shield_time_p99_ms=(
+            float(np.percentile(times, P99) / SECONDS_PER_MS) if has_times else math.nan
+        ),
+        wall_time_s=wall,
+        n_robots=n_robots,
+    )
+
+
+@dataclass(frozen=True)
+class Reproduction:
+    """Both runs and the files written."""
+
+    shielded: RunResult
+    unshielded: RunResult
+    files: dict[str, Path]
+
+    @property
+    def runs(self) -> tuple[RunResult, RunResult]:
+        return self.shielded, self.unshielded
+
+
+def summary_dict(config: ReproduceConfig, runs: tuple[RunResult, ...]) -> dict[str, Any]:
+    """The content of summary.json."""
+    settings: dict[str, Any] = {"duration_s": config.duration_s, "seed": config.seed}
+    settings.update(
+        policy="paper", policy_hz=CONTROL_HZ, control_hz=CONTROL_HZ,
+        human="scripted", terminate_on_contact=False,
+    )
+    return {
+        "settings": settings,
+        "tolerances": {
+            "accel_bound_fraction_of_half_width": ACCEL_TOL_FRACTION,
+            "at_bound_fraction_of_tau_max": AT_BOUND_FRACTION,
+            "c_dot_slow_below": 1.0 - C_DOT_SLOW_TOL,
+        },
+        **{run.name: run.summary() for run in runs},
+    }
+
+
+def _status_text(counts: dict[str, int]) -> str:
+    return " ".join(f"{k}={v}" for k, v in counts.items() if v or k == NO_SHIELD_STATUS)
+
+
+def summary_table(runs: tuple[RunResult, ...]) -> str:
+    """The printed table: one metric per line, one column per run."""
+    lines: list[tuple[str, Callable[[RunResult], str]]] = [
+        ("task completion time (s)", lambda r: fmt(r.metrics.completion_time_s, 2)),
+        ("simulated time (s)", lambda r: fmt(r.metrics.sim_time_s, 2)),
+        ("min F-bar - F-bar_min", lambda r: fmt(r.metrics.min_field_margin, 3)),
+        ("violation ticks", lambda r: fmt(r.metrics.violation_ticks)),
+        ("robot-caused violation ticks", lambda r: fmt(r.metrics.robot_caused_violation_ticks)),
+        ("min human-robot distance (m)", lambda r: fmt(r.metrics.min_distance_m, 3)),
+        ("time with c_dot < 1 (s)", lambda r: fmt(r.metrics.time_c_dot_below_1_s, 2)),
+        ("accel-bound violations", lambda r: fmt(r.accel.violations)),
+        ("ticks with a base joint at bound", lambda r: fmt(r.accel.base_at_bound_ticks)),
+        ("torque-clipped joint-steps", lambda r: fmt(r.metrics.torque_saturations)),
+        ("shield status counts", lambda r: _status_text(r.metrics.status_counts)),
+        ("shield tick time mean (ms)", lambda r: fmt(r.shield_time_mean_ms, 2)),
+        ("shield tick time p99 (ms)", lambda r: fmt(r.shield_time_p99_ms, 2)),
+        ("wall time (s)", lambda r: fmt(r.wall_time_s, 1)),
+    ]
+    rows = [[label, *(get(run) for run in runs)] for label, get in lines]
+    return format_table(["metric", *(run.name for run in runs)], rows)
+
+
+def reproduce(config: ReproduceConfig) -> Reproduction:
+    """Run both scenarios, write the CSVs, the figures and summary.json."""
+    from agents import plots  # matplotlib only when needed
+
+    shielded = run_scenario(config, shielded=True)
+    unshielded = run_scenario(config, shielded=False)
+    columns = (*TICK_COLUMNS, *accel_columns(shielded.n_robots))
+    out = config.out
+    files = {
+        "shielded.csv": write_csv(out / "shielded.csv", shielded.rows, columns),
+        "unshielded.csv": write_csv(out / "unshielded.csv", unshielded.rows, columns),
+        "fig2_safety_field.png": plots.plot_safety_field(
+            shielded, unshielded, out / "fig2_safety_field.png"
+        ),
+        "fig3_scaling.png": plots.plot_scaling(shielded, out / "fig3_scaling.png"),
+        "fig4_accelerations.png": plots.plot_accelerations(
+            shielded, out / "fig4_accelerations.png"
+        ),
+        "summary.json": write_json(
+            out / "summary.json", summary_dict(config, (shielded, unshielded))
+        ),
+    }
+    return Reproduction(shielded=shielded, unshielded=unshielded, files=files)

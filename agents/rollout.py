@@ -1,0 +1,265 @@
+"""Build the environments the agents tools use, run episodes, measure them.
+
+:func:`rollout` runs one episode and yields one :class:`Step` per ``env.step``
+(optionally with the :class:`~shields.state.ShieldState` at the START of the
+step); :class:`EpisodeMeter` folds the steps into :class:`EpisodeMetrics`.
+Both the reproduction (one step = one control tick) and the comparison
+(one step = ``control_hz / policy_hz`` ticks) use them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import math
+import os
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+
+from shields.filter import STATUSES
+from shields.state import ShieldState
+
+# c_dot counts as "slowed down" below 1 - C_DOT_SLOW_TOL: after a slow-down the
+# paper's controller brings c_dot back to 1 exponentially, never exactly.
+C_DOT_SLOW_TOL = 1e-3
+NO_SHIELD_STATUS = "none"
+
+
+class Policy(Protocol):
+    """The stable-baselines3 ``predict`` interface."""
+
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]: ...
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """How to build one ``CooperativeTransport-v0`` (defaults: the env's own).
+
+    Attributes:
+        shielded: wrap the env in :class:`shields.CBFShield`.
+        policy_hz: policy rate; 100 Hz makes one step one control tick.
+        human_jitter: (time s, position m) jitter of the scripted human per reset.
+        terminate_on_contact: end the episode when the human touches a robot.
+        max_episode_time: simulated seconds before truncation.
+        render_mode: None or "rgb_array" (headless).
+        camera: a ``hri_envs.sim.CameraSpec`` for rendering, or None for the default.
+    """
+
+    shielded: bool
+    policy_hz: float = 10.0
+    human_jitter: tuple[float, float] | None = None
+    terminate_on_contact: bool = True
+    max_episode_time: float = 150.0
+    render_mode: str | None = None
+    camera: Any = None
+
+
+@contextlib.contextmanager
+def quiet_native_output() -> Iterator[None]:
+    """Silence what C code writes on file descriptors 1 and 2 inside the block.
+
+    PyBullet prints a build banner on stderr when imported and ``argv[0]=`` on
+    stdout when it connects; neither belongs in a results table or an error line.
+    """
+    streams = (sys.stdout, sys.stderr)
+    try:
+        libc = ctypes.CDLL(None)
+        fds = [s.fileno() for s in streams]
+    except (OSError, AttributeError, ValueError):  # no C library, or no real file descriptors
+        yield
+        return
+    for s in streams:
+        s.flush()
+    saved = [os.dup(fd) for fd in fds]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for fd in fds:
+        os.dup2(devnull, fd)
+    try:
+        yield
+    finally:
+        libc.fflush(None)
+        for fd, old in zip(fds, saved):
+            os.dup2(old, fd)
+            os.close(old)
+        os.close(devnull)
+
+
+def make_env(config: EnvConfig) -> gym.Env:
+    """The env of ``config``, built directly (not through ``gym.make``).
+
+    ``gym.make`` adds the registered ``max_episode_steps`` (1500 policy steps,
+    150 s at 10 Hz), which would truncate a 100 Hz run at 15 s.
+    """
+    from hri_envs.transport_env import CooperativeTransportEnv
+    from shields import CBFShield
+
+    with quiet_native_output():
+        env = CooperativeTransportEnv(
+            render_mode=config.render_mode,
+            policy_hz=config.policy_hz,
+            human_jitter=config.human_jitter,
+            terminate_on_contact=config.terminate_on_contact,
+            max_episode_time=config.max_episode_time,
+            camera=config.camera,
+        )
+    return CBFShield(env) if config.shielded else env
+
+
+def control_period(env: gym.Env) -> float:
+    """The control period of ``env`` in s."""
+    return float(env.unwrapped.core.dt)
+
+
+@dataclass(frozen=True)
+class Step:
+    """One ``env.step``: what went in, what came out, and optionally the state before it."""
+
+    index: int
+    action: np.ndarray
+    reward: float
+    terminated: bool
+    truncated: bool
+    info: dict[str, Any]
+    state_before: ShieldState | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.terminated or self.truncated
+
+
+def rollout(
+    env: gym.Env, policy: Policy, *, seed: int, record_state: bool = False
+) -> Iterator[Step]:
+    """Run one episode of ``policy`` in ``env`` from ``reset(seed=seed)``, yielding each step.
+
+    Args:
+        record_state: also capture ``env.unwrapped.shield_state()`` before each step
+            (M, h, limits at the start of the step's first control tick).
+    """
+    obs, _ = env.reset(seed=seed)
+    index = 0
+    done = False
+    while not done:
+        state = env.unwrapped.shield_state() if record_state else None
+        action, _ = policy.predict(obs, deterministic=True)
+        obs, reward, terminated, truncated, info = env.step(action)
+        step = Step(
+            index, np.asarray(action), float(reward), bool(terminated), bool(truncated),
+            info, state,
+        )
+        yield step
+        done = step.done
+        index += 1
+
+
+def shield_status_counts(info: dict[str, Any]) -> dict[str, int]:
+    """Ticks per shield status in one step; ``{"none": ticks}`` without a shield."""
+    shield = info.get("shield")
+    if shield is None:
+        return {NO_SHIELD_STATUS: int(info["control_ticks"])}
+    return {s: int(shield["status_counts"][s]) for s in STATUSES}
+
+
+@dataclass(frozen=True)
+class EpisodeMetrics:
+    """Safety and task metrics of one episode.
+
+    Attributes:
+        episode_return: sum of the rewards.
+        completion_time_s: simulated time at which the task completed, NaN if it did not.
+        sim_time_s: simulated time of the episode.
+        violation_ticks: control ticks with F-bar < F-bar_min.
+        robot_caused_violation_ticks: violation ticks the robots' own motion caused.
+        min_field_margin: min over ticks of F-bar - F-bar_min.
+        min_distance_m: min human-robot distance (m).
+        time_c_dot_below_1_s: time with c_dot < 1 - C_DOT_SLOW_TOL (measured at the end
+            of each step, so exact per tick only when one step is one tick).
+        torque_saturations: (joint, physics step) pairs whose torque the inner loop clipped.
+        status_counts: ticks per shield status (``{"none": n}`` unshielded).
+        shielded: whether the run had the shield.
+    """
+
+    episode_return: float
+    completion_time_s: float
+    sim_time_s: float
+    violation_ticks: int
+    robot_caused_violation_ticks: int
+    min_field_margin: float
+    min_distance_m: float
+    time_c_dot_below_1_s: float
+    torque_saturations: int
+    status_counts: dict[str, int]
+    shielded: bool
+
+    @property
+    def fallback_ticks(self) -> float:
+        """Protective stops of the shield; NaN for an unshielded run."""
+        return float(self.status_counts["fallback"]) if self.shielded else math.nan
+
+    @property
+    def failed(self) -> bool:
+        """Any robot-caused violation."""
+        return self.robot_caused_violation_ticks > 0
+
+
+@dataclass
+class EpisodeMeter:
+    """Fold the steps of one episode into :class:`EpisodeMetrics`.
+
+    Args:
+        dt: the control period in s (one tick).
+    """
+
+    dt: float
+    episode_return: float = 0.0
+    completion_time_s: float = math.nan
+    sim_time_s: float = 0.0
+    violation_ticks: int = 0
+    robot_caused_violation_ticks: int = 0
+    min_field_margin: float = math.inf
+    min_distance_m: float = math.inf
+    time_c_dot_below_1_s: float = 0.0
+    torque_saturations: int = 0
+    status_counts: dict[str, int] = field(default_factory=dict)
+    shielded: bool = False
+
+    def update(self, step: Step) -> None:
+        info = step.info
+        ticks = int(info["control_ticks"])
+        self.episode_return += step.reward
+        self.sim_time_s = float(info["t"])
+        if info["task_complete"] and math.isnan(self.completion_time_s):
+            self.completion_time_s = float(info["t"])
+        self.violation_ticks += int(info["violation_ticks"])
+        self.robot_caused_violation_ticks += int(info["robot_caused_violation_ticks"])
+        self.min_field_margin = min(self.min_field_margin, float(info["safety_margin_min"]))
+        self.min_distance_m = min(self.min_distance_m, float(info["min_distance"]))
+        if info["c_dot"] < 1.0 - C_DOT_SLOW_TOL:
+            self.time_c_dot_below_1_s += ticks * self.dt
+        self.torque_saturations += int(info["torque_saturations"])
+        self.shielded = "shield" in info
+        for status, n in shield_status_counts(info).items():
+            self.status_counts[status] = self.status_counts.get(status, 0) + n
+
+    def result(self) -> EpisodeMetrics:
+        return EpisodeMetrics(
+            episode_return=self.episode_return,
+            completion_time_s=self.completion_time_s,
+            sim_time_s=self.sim_time_s,
+            violation_ticks=self.violation_ticks,
+            robot_caused_violation_ticks=self.robot_caused_violation_ticks,
+            min_field_margin=self.min_field_margin,
+            min_distance_m=self.min_distance_m,
+            time_c_dot_below_1_s=self.time_c_dot_below_1_s,
+            torque_saturations=self.torque_saturations,
+            status_counts=dict(self.status_counts),
+            shielded=self.shielded,
+        )

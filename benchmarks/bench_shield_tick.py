@@ -1,0 +1,165 @@
+"""One shield tick on REAL env states, a solver comparison on the logged QPs, and the env tick.
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_shield_tick.py [--duration 14]
+
+1. A shielded run (the charging-human scenario of tests/shields/shield_scenarios.py,
+   AdversarialPolicy: the safety row, torque and action-box rows are all active at
+   times) logs every control tick's ShieldState, policy action and QP. Timed per tick:
+   state assembly (``env.unwrapped.shield_state()``, timed once per policy step on the
+   live env), then, replayed on the logged states, the field evaluation, the whole
+   ``SafetyFilter.filter`` call and its QP solve.
+2. The env tick with and without the shield (same scenario; the unshielded run uses
+   PaperController, as the adversarial policy saturates the torques at once), so the
+   shield's share is visible.
+3. Every qpsolvers backend on the logged QPs that need a solver (the others are met
+   by the unconstrained minimiser, the filter's fast path): median / p99 solve time,
+   failures, worst |z - z_piqp| and worst hard-row residual.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core, as the shield runs
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))                            # the repo, uninstalled
+sys.path.insert(0, str(ROOT / "tests" / "shields"))      # the shared scenario builders
+
+import numpy as np  # noqa: E402
+import qpsolvers  # noqa: E402
+from shield_scenarios import SCENARIOS, make_policy  # noqa: E402
+
+from shields.cbf import CBFParams  # noqa: E402
+from shields.filter import SafetyFilter, evaluate_state_field  # noqa: E402
+from shields.qp import SOLVER_OPTIONS, hard_residual  # noqa: E402
+from shields.wrappers import CBFShield  # noqa: E402
+
+SOLVERS = ("piqp", "daqp", "osqp", "proxqp", "clarabel")
+REFERENCE_SOLVER = "piqp"
+
+
+class LoggingShield(CBFShield):
+    """CBFShield that logs (state, policy action, QP) of every control tick."""
+
+    def __init__(self, env, **kwargs) -> None:
+        super().__init__(env, **kwargs)
+        self.log: list[tuple] = []
+
+    def _on_control_tick(self, state, c_ddot, delta_u):
+        out = super()._on_control_tick(state, c_ddot, delta_u)
+        self.log.append((state, float(c_ddot), np.array(delta_u), self.filter.last.qp))
+        return out
+
+
+def us(samples) -> str:
+    arr = 1e6 * np.asarray(samples, dtype=float)
+    return f"{np.median(arr):10.1f} {np.percentile(arr, 99):10.1f}"
+
+
+def run(scenario: str, policy: str, duration: float, *, shielded: bool):
+    """Run; return (ticks, step wall times / tick, state-assembly times, log)."""
+    env = SCENARIOS[scenario](0, duration=duration).make_env()
+    if shielded:
+        env = LoggingShield(env)
+    pol = make_policy(policy, 0)
+    per_tick, assembly = [], []
+    obs, _ = env.reset(seed=0)
+    done = False
+    while not done:
+        t = time.perf_counter()
+        env.unwrapped.shield_state()
+        assembly.append(time.perf_counter() - t)
+        action, _ = pol.predict(obs)
+        t = time.perf_counter()
+        obs, _, terminated, truncated, info = env.step(action)
+        per_tick.append((time.perf_counter() - t) / max(info["control_ticks"], 1))
+        done = terminated or truncated
+    log = env.log if shielded else []
+    env.close()
+    return per_tick, assembly, log
+
+
+def bench_tick(log, assembly, tick_shield, tick_bare) -> None:
+    shield = SafetyFilter(CBFParams())
+    field_t, total, solve, statuses = [], [], [], {}
+    for state, c_ddot, delta_u, _ in log:
+        t = time.perf_counter()
+        evaluate_state_field(state)
+        field_t.append(time.perf_counter() - t)
+        result = shield.filter(state, c_ddot, delta_u)
+        total.append(result.report.filter_time_s)
+        solve.append(result.report.solve_time_s)
+        statuses[result.report.status] = statuses.get(result.report.status, 0) + 1
+    med_assembly, med_total = np.median(assembly), np.median(total)
+    print(f"\n1. one shield tick on {len(log)} logged env states (piqp)     median        p99 [us]")
+    print(f"   state assembly env.unwrapped.shield_state()     {us(assembly)}")
+    print(f"   field evaluation (F-bar and its affine rate)    {us(field_t)}")
+    print(f"   QP solve (fast path or qpsolvers + piqp)        {us(solve)}")
+    rest = np.asarray(total) - np.asarray(field_t) - np.asarray(solve)
+    print(f"   rows, QP build, checks, report                  {us(rest)}")
+    print(f"   whole SafetyFilter.filter call                  {us(total)}")
+    tick_us = 1e6 * (med_assembly + med_total)
+    print(f"   shield tick = assembly + filter (medians)       {tick_us:10.1f}")
+    print(f"   statuses: {statuses}")
+    print("\n2. env control tick (env.step / ticks)                 median        p99 [us]")
+    print(f"   without the shield                              {us(tick_bare)}")
+    print(f"   with CBFShield                                  {us(tick_shield)}")
+    share = 1.0 - np.median(tick_bare) / np.median(tick_shield)
+    print(f"   shield's share of the shielded tick: {100 * share:.0f} %")
+
+
+def bench_solvers(log) -> None:
+    qps = []
+    for *_, qp in log:
+        z0 = -qp.q / np.diag(qp.P)
+        z0[-1] = 0.0
+        if not np.all(qp.G @ z0 <= qp.h):
+            qps.append(qp)
+    names = [s for s in SOLVERS if s in qpsolvers.available_solvers]
+    results = {}
+    for name in names:
+        times, zs = [], []
+        for qp in qps:
+            problem = qp.problem()
+            t = time.perf_counter()
+            sol = qpsolvers.solve_problem(problem, solver=name, **SOLVER_OPTIONS.get(name, {}))
+            times.append(time.perf_counter() - t)
+            zs.append(sol.x if sol.found else None)
+        results[name] = (times, zs)
+    ref = results[REFERENCE_SOLVER][1]
+    print(f"\n3. solvers on the {len(qps)} of {len(log)} logged QPs that need one"
+          f" (the rest: fast path)")
+    print(f"   {'solver':<10}     median        p99 [us]   failed   max|z - z_{REFERENCE_SOLVER}|"
+          "   max hard residual")
+    for name in names:
+        times, zs = results[name]
+        fails = sum(z is None for z in zs)
+        diff = max((float(np.max(np.abs(z - r))) for z, r in zip(zs, ref, strict=True)
+                    if z is not None and r is not None), default=float("nan"))
+        resid = max((hard_residual(qp, z) for qp, z in zip(qps, zs, strict=True)
+                     if z is not None), default=float("nan"))
+        print(f"   {name:<10} {us(times)}   {fails:6d}   {diff:16.1e}   {resid:17.1e}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="charges_load", choices=sorted(SCENARIOS))
+    parser.add_argument("--policy", default="adversarial")
+    parser.add_argument("--duration", type=float, default=14.0, help="simulated seconds")
+    args = parser.parse_args()
+    warnings.simplefilter("ignore")  # solver chatter (sparse conversions, osqp status)
+    tick_shield, assembly, log = run(args.scenario, args.policy, args.duration, shielded=True)
+    tick_bare, _, _ = run(args.scenario, "paper", args.duration, shielded=False)
+    print(f"scenario {args.scenario}, policy {args.policy}, {args.duration:g} s simulated, "
+          f"{len(log)} control ticks (unshielded timing: PaperController)")
+    bench_tick(log, assembly, tick_shield, tick_bare)
+    bench_solvers(log)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,256 @@
+"""The ``hri`` command line: reproduce, compare, render, and its bad-input handling.
+
+The scenario runs are shortened (``--duration``) and shared per module; main() is
+called in-process except for one check of the installed ``hri`` script.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.cli import EXIT_INPUT_ERROR, main
+from agents.compare import bootstrap_mean
+from agents.reproduce import ACCEL_TOL_FRACTION, accel_columns, acceleration_bounds
+
+# 16 s covers the first human encounter (t ~ 12-13 s).
+FIRST_ENCOUNTER_S = "16"
+TICKS_16_S = 1600
+SUMMARY_KEYS = {
+    "task_completion_time_s", "min_field_margin", "violation_ticks",
+    "robot_caused_violation_ticks", "min_distance_m", "time_c_dot_below_1_s",
+    "accel_bound_violations", "shield_status_counts", "shield_tick_time_mean_ms",
+    "shield_tick_time_p99_ms",
+}
+REQUIRED_COLUMNS = {
+    "t", "safety_field", "safety_field_min", "c", "c_dot", "c_ddot", "min_distance", "cost",
+    "robot_caused_violation", "shield_status", *accel_columns(3),
+}
+FIGURES = ("fig2_safety_field.png", "fig3_scaling.png", "fig4_accelerations.png")
+PNG_MAGIC = b"\x89PNG"
+GIF_MAGIC = b"GIF8"
+
+
+def run_cli(argv: list[str]) -> tuple[int, str, str]:
+    """main(argv) in-process; returns (exit code, stdout, stderr)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+# ---------------------------------------------------------------------- reproduce
+@pytest.fixture(scope="module")
+def reproduction(tmp_path_factory) -> tuple[Path, str]:
+    out = tmp_path_factory.mktemp("reproduce")
+    code, stdout, stderr = run_cli(
+        ["reproduce", "--out", str(out), "--duration", FIRST_ENCOUNTER_S, "--no-progress"]
+    )
+    assert code == 0, stderr
+    return out, stdout
+
+
+def test_reproduce_writes_every_file(reproduction):
+    out, _ = reproduction
+    for name in ("shielded.csv", "unshielded.csv", "summary.json", *FIGURES):
+        assert (out / name).stat().st_size > 0, name
+    for name in FIGURES:
+        assert (out / name).read_bytes()[:4] == PNG_MAGIC
+
+
+def test_reproduce_csv_has_one_row_per_tick_and_the_columns(reproduction):
+    out, _ = reproduction
+    for name, statuses in (("shielded.csv", {"optimal", "relaxed", "fallback"}),
+                           ("unshielded.csv", {"none"})):
+        rows = read_csv(out / name)
+        assert len(rows) == TICKS_16_S
+        assert REQUIRED_COLUMNS <= set(rows[0])
+        assert {r["shield_status"] for r in rows} <= statuses
+        t = np.array([float(r["t"]) for r in rows])
+        assert np.allclose(np.diff(t), 0.01)
+
+
+def test_reproduce_summary_first_encounter(reproduction):
+    out, stdout = reproduction
+    summary = json.loads((out / "summary.json").read_text())
+    for run in ("shielded", "unshielded"):
+        assert SUMMARY_KEYS <= set(summary[run])
+    shielded, unshielded = summary["shielded"], summary["unshielded"]
+    assert shielded["robot_caused_violation_ticks"] == 0
+    assert shielded["violation_ticks"] == 0
+    assert unshielded["violation_ticks"] >= 1
+    assert unshielded["min_field_margin"] < 0 < shielded["min_field_margin"]
+    assert shielded["time_c_dot_below_1_s"] > 0 and unshielded["time_c_dot_below_1_s"] == 0
+    assert shielded["accel_bound_violations"] == 0
+    assert shielded["base_at_bound_ticks"] > 0  # the shield brakes at the torque limit
+    assert shielded["task_completion_time_s"] is None  # truncated: JSON null
+    assert shielded["shield_status_counts"]["fallback"] == 0
+    assert sum(shielded["shield_status_counts"].values()) == TICKS_16_S
+    assert unshielded["shield_tick_time_mean_ms"] is None
+    assert "robot-caused violation ticks" in stdout and "shielded" in stdout
+
+
+def test_shielded_accelerations_stay_in_their_bounds(reproduction):
+    out, _ = reproduction
+    rows = read_csv(out / "shielded.csv")
+    for r in range(3):
+        for joint in ("base_x", "base_y"):
+            qdd = np.array([float(row[f"qdd_{r}_{joint}"]) for row in rows])
+            lo = np.array([float(row[f"qdd_min_{r}_{joint}"]) for row in rows])
+            hi = np.array([float(row[f"qdd_max_{r}_{joint}"]) for row in rows])
+            half = 0.5 * (hi - lo)
+            assert np.all(lo < hi)
+            assert np.all(qdd <= hi + ACCEL_TOL_FRACTION * half)
+            assert np.all(qdd >= lo - ACCEL_TOL_FRACTION * half)
+
+
+def test_acceleration_bounds_are_the_torque_limits():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(2, 4, 4))
+    mass = a @ np.swapaxes(a, 1, 2) + 4.0 * np.eye(4)
+    bias = rng.normal(size=(2, 4))
+    tau_max = np.array([5.0, 4.0, 3.0, 2.0])
+    qdd = rng.normal(size=(2, 4))
+    lo, hi = acceleration_bounds(mass, bias, tau_max, qdd)
+    for j in range(4):
+        for bound, sign in ((hi, 1.0), (lo, -1.0)):
+            q = qdd.copy()
+            q[:, j] = bound[:, j]
+            tau = np.einsum("njk,nk->nj", mass, q) + bias
+            np.testing.assert_allclose(tau[:, j], sign * tau_max[j])
+
+
+# ---------------------------------------------------------------------- compare
+def test_compare_two_paired_episodes(tmp_path):
+    code, stdout, stderr = run_cli(
+        ["compare", "--policy", "random", "--episodes", "2", "--seed", "3",
+         "--duration", "1.5", "--out", str(tmp_path), "--no-progress"]
+    )
+    assert code == 0, stderr
+    rows = read_csv(tmp_path / "episodes.csv")
+    assert [(r["seed"], r["arm"]) for r in rows] == [
+        ("3", "unshielded"), ("3", "shielded"), ("4", "unshielded"), ("4", "shielded"),
+    ]
+    assert {"return", "completion_time_s", "violation_ticks", "robot_caused_violation_ticks",
+            "min_field_margin", "min_distance_m", "time_c_dot_below_1_s",
+            "fallback_ticks"} <= set(rows[0])
+    assert (tmp_path / "compare.png").read_bytes()[:4] == PNG_MAGIC
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["settings"]["episodes"] == 2
+    assert "failure rate" in stdout and "95% CI" in stdout
+
+
+def test_bootstrap_mean_is_seeded_and_skips_nan():
+    values = [1.0, 2.0, math.nan, 4.0, 7.0]
+    a = bootstrap_mean(values, np.random.default_rng(1))
+    b = bootstrap_mean(values, np.random.default_rng(1))
+    assert a == b
+    assert a.n == 4 and a.mean == pytest.approx(3.5)
+    assert a.low <= a.mean <= a.high
+    assert math.isnan(bootstrap_mean([math.nan], np.random.default_rng(1)).mean)
+
+
+def test_compare_loads_a_saved_sb3_model(tmp_path):
+    """A SAC model: PPO.load fails on it first, then SAC.load succeeds."""
+    gym = pytest.importorskip("gymnasium")
+    sb3 = pytest.importorskip("stable_baselines3")
+
+    class SpacesOnly(gym.Env):
+        observation_space = gym.spaces.Box(-np.inf, np.inf, (119,), np.float32)
+        action_space = gym.spaces.Box(-1.0, 1.0, (25,), np.float32)
+
+    model_path = tmp_path / "sac_model"
+    sb3.SAC("MlpPolicy", SpacesOnly(), buffer_size=1, policy_kwargs={"net_arch": [4]},
+            device="cpu").save(model_path)
+    code, stdout, stderr = run_cli(
+        ["compare", "--policy", str(model_path), "--episodes", "1", "--duration", "0.2",
+         "--out", str(tmp_path / "out"), "--no-progress"]
+    )
+    assert code == 0, stderr
+    assert "sac_model.zip" in stdout
+    assert len(read_csv(tmp_path / "out" / "episodes.csv")) == 2
+
+
+# ---------------------------------------------------------------------- render
+def test_render_writes_a_small_gif(tmp_path):
+    code, stdout, stderr = run_cli(
+        ["render", "--out", str(tmp_path), "--duration", "0.6", "--no-progress"]
+    )
+    assert code == 0, stderr
+    gif = tmp_path / "reproduction.gif"
+    data = gif.read_bytes()
+    assert data[:4] == GIF_MAGIC
+    assert len(data) < 300_000
+    assert str(gif) in stdout
+
+
+# ---------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("command", ["reproduce", "compare", "render"])
+def test_help(command):
+    code, stdout, _ = run_cli([command, "--help"])
+    assert code == 0
+    assert "--out" in stdout
+
+
+def _bad_input_cases(tmp: Path) -> dict[str, list[str]]:
+    a_file = tmp / "a_file"
+    a_file.write_text("not a directory")
+    junk_model = tmp / "junk.zip"
+    junk_model.write_bytes(b"this is not a saved model")
+    out = str(tmp / "out")
+    return {
+        "unknown policy": ["compare", "--policy", "telepathy", "--out", out],
+        "missing model": ["compare", "--policy", str(tmp / "missing.zip"), "--out", out],
+        "zero episodes": ["compare", "--episodes", "0", "--out", out],
+        "negative duration": ["reproduce", "--duration", "-3", "--out", out],
+        "unwritable out": ["render", "--out", str(a_file / "sub")],
+        "missing out": ["reproduce"],
+        "no command": [],
+        "unloadable model": ["compare", "--policy", str(junk_model), "--out", out],
+    }
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["unknown policy", "missing model", "zero episodes", "negative duration",
+     "unwritable out", "missing out", "no command", "unloadable model"],
+)
+def test_bad_input_is_one_line_and_exit_2(case, tmp_path):
+    if case == "unloadable model":
+        pytest.importorskip("stable_baselines3")
+    code, stdout, stderr = run_cli(_bad_input_cases(tmp_path)[case])
+    assert code == EXIT_INPUT_ERROR
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    assert "error" in lines[0]
+    assert "Traceback" not in stderr + stdout
+
+
+def test_installed_script_reports_bad_input_in_one_line(tmp_path):
+    script = shutil.which("hri")
+    argv = [script] if script else [sys.executable, "-m", "agents.cli"]
+    proc = subprocess.run(
+        [*argv, "compare", "--policy", "telepathy", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == EXIT_INPUT_ERROR
+    assert proc.stderr.strip().splitlines() == [
+        "hri compare: error: unknown policy 'telepathy': choose paper, random, adversarial "
+        "or the path of a stable-baselines3 model (.zip)"
+    ]
+    assert proc.stdout == ""

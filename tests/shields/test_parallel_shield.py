@@ -1,0 +1,217 @@
+"""ParallelCBFShield on ``cooperative_transport_v0`` (issue 7).
+
+1. The PettingZoo API holds with the shield, for both human modes; every
+   agent's info carries ``info["shield"]`` with CBFShield's keys.
+2. One centralised QP, the same SafetyFilter as CBFShield: on the same actions
+   the shielded parallel env and the shielded Gymnasium env are bit-identical.
+3. The human's action passes untouched.
+4. The robots' own motion never causes a violation with the shield, for the
+   scripted human (the encounter at t ~ 12-13 s) and for a human agent charging
+   the load centroid at 1.6 m/s; without the shield the same runs have
+   robot-caused violations (the control runs).
+
+Runs keep going through a contact (``terminate_on_contact=False``): with the
+default termination the first contact (t ~ 12.2 s scripted, ~5.4 s charging)
+ends the episode before the field ever drops below F_min.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import data_equivalence
+from pettingzoo.test import parallel_api_test
+
+import hri_envs  # noqa: F401  (registers the Gymnasium env)
+from agents.policies import PaperController
+from hri_envs import cooperative_transport_v0 as ct
+from shields import CBFShield, IncompatibleEnvError, ParallelCBFShield
+
+API_CYCLES = 20
+ENCOUNTER_CYCLES = 150       # 15 s at 10 Hz: the scripted encounter is at t ~ 12-13 s
+CHARGE_SPEED = 1.6           # m/s
+#: The charging human stops once its pelvis is this close (planar, m) to the load
+#: centroid: it then stands inside the formation (as tests/shields/shield_scenarios.py).
+CHARGE_STOP_RADIUS = 0.6
+EQUIVALENCE_CYCLES = 70      # the charge reaches the formation at t ~ 5.5 s
+TIMING_KEYS = ("solve_time_s", "filter_time_s")
+SHIELD_KEYS = {
+    "status", "slack", "correction", "solve_time_s", "filter_time_s", "active", "ticks",
+    "status_counts", "fallback_reason", "field_margin", "fallback_total",
+}
+
+
+def charge(human_obs: np.ndarray, stop_radius: float = CHARGE_STOP_RADIUS) -> np.ndarray:
+    """Run at 1.6 m/s at the load centroid (human observation [4:6]) until stop_radius."""
+    to_load = np.asarray(human_obs[4:6], dtype=float)
+    dist = float(np.linalg.norm(to_load))
+    if dist <= max(stop_radius, 1e-9):
+        return np.zeros(2, np.float32)
+    return (CHARGE_SPEED * to_load / dist).astype(np.float32)
+
+
+def run(human: str, shielded: bool, cycles: int = ENCOUNTER_CYCLES, **charge_kw) -> dict:
+    """PaperController robots; robot-caused violation ticks and the shield statuses."""
+    env = ct.parallel_env(human=human, max_cycles=cycles, terminate_on_contact=False)
+    if shielded:
+        env = ParallelCBFShield(env)
+    policy = PaperController()
+    obs, _ = env.reset(seed=0)
+    totals = {"robot_caused": 0, "violations": 0, "fallback": 0, "cycles": 0}
+    while env.agents:
+        actions = env.unwrapped.split_team_action(policy.predict(obs["scaler"])[0])
+        if "human" in env.agents:
+            actions["human"] = charge(obs["human"], **charge_kw)
+        obs, _, _, _, infos = env.step(actions)
+        info = infos["scaler"]
+        totals["robot_caused"] += info["robot_caused_violation_ticks"]
+        totals["violations"] += info["violation_ticks"]
+        totals["cycles"] += 1
+        if shielded:
+            totals["fallback"] += info["shield"]["status_counts"]["fallback"]
+    env.close()
+    return totals
+
+
+@pytest.fixture(scope="module")
+def runs():
+    cache: dict = {}
+
+    def get(human: str, shielded: bool, **kw) -> dict:
+        key = (human, shielded, tuple(sorted(kw.items())))
+        if key not in cache:
+            cache[key] = run(human, shielded, **kw)
+        return cache[key]
+
+    return get
+
+
+# --------------------------------------------------------------------------- 1. API, info
+@pytest.mark.parametrize("human", ["scripted", "agent"])
+def test_parallel_api_with_the_shield(human):
+    env = ParallelCBFShield(ct.parallel_env(human=human))
+    parallel_api_test(env, num_cycles=API_CYCLES)
+    env.close()
+
+
+def test_every_agent_gets_the_shield_info_with_cbfshield_keys():
+    env = ParallelCBFShield(ct.parallel_env(human="agent"))
+    _, infos = env.reset(seed=0)
+    reset_keys = SHIELD_KEYS - {"fallback_total", "filter_time_s", "field_margin"}
+    assert all(set(i["shield"]) == reset_keys for i in infos.values())
+    actions = {a: env.action_space(a).sample() for a in env.agents}
+    _, _, _, _, infos = env.step(actions)
+    genv = CBFShield(gym.make("hri_envs/CooperativeTransport-v0"))
+    genv.reset(seed=0)
+    ginfo = genv.step(genv.action_space.sample())[-1]
+    assert set(ginfo["shield"]) == SHIELD_KEYS
+    for agent, info in infos.items():
+        assert set(info["shield"]) == SHIELD_KEYS, agent
+        assert info["shield"]["ticks"] == 10
+        assert set(info) == set(ginfo) | ({"human_command", "reward_human_margin"}
+                                          if agent == "human" else set())
+    assert infos["robot_0"]["shield"] is not infos["scaler"]["shield"]
+    genv.close()
+    env.close()
+
+
+def test_incompatible_env_is_refused():
+    class Plain:
+        unwrapped = None
+
+    with pytest.raises(IncompatibleEnvError):
+        ParallelCBFShield(Plain())
+
+
+def test_close_removes_the_hook():
+    env = ParallelCBFShield(ct.parallel_env())
+    core = env.unwrapped.core
+    assert core._filter is not None
+    env.close()
+    assert core._filter is None
+
+
+# --------------------------------------------------------------------------- 2. same QP
+def _strip_timing(x):
+    if isinstance(x, dict):
+        return {k: _strip_timing(v) for k, v in x.items() if k not in TIMING_KEYS}
+    return x
+
+
+def test_same_filter_as_cbfshield_bit_identical():
+    """The shielded parallel env with a charging human agent == shielded Gymnasium env
+    whose velocity human gets the same command each step."""
+    penv = ParallelCBFShield(ct.parallel_env(human="agent", terminate_on_contact=False))
+    genv = CBFShield(gym.make("hri_envs/CooperativeTransport-v0", human="velocity",
+                              terminate_on_contact=False))
+    policy = PaperController()
+    pobs, _ = penv.reset(seed=0)
+    gobs, _ = genv.reset(seed=0)
+    statuses = set()
+    for _ in range(EQUIVALENCE_CYCLES):
+        action = policy.predict(gobs)[0]
+        actions = penv.unwrapped.split_team_action(action)
+        actions["human"] = charge(pobs["human"], stop_radius=0.0)
+        genv.unwrapped.set_human_velocity(np.clip(actions["human"].astype(float), -1.6, 1.6))
+        pobs, prew, _, _, pinfo = penv.step(actions)
+        gobs, grew, _, _, ginfo = genv.step(action)
+        np.testing.assert_array_equal(pobs["scaler"], gobs)
+        assert prew["scaler"] == grew
+        assert data_equivalence(_strip_timing(pinfo["scaler"]), _strip_timing(ginfo))
+        statuses.add(ginfo["shield"]["status"])
+    assert "relaxed" in statuses  # the QP did act, not only pass the action through
+    penv.close()
+    genv.close()
+
+
+# --------------------------------------------------------------------------- 3. human untouched
+def test_the_human_action_passes_untouched():
+    envs = [ParallelCBFShield(ct.parallel_env(human="agent")), ct.parallel_env(human="agent")]
+    obs = [e.reset(seed=0)[0] for e in envs]
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        command = rng.uniform(-1.6, 1.6, 2).astype(np.float32)
+        outs = []
+        for e in envs:
+            actions = {a: np.ones(e.action_space(a).shape, np.float32) for a in e.agents}
+            actions["human"] = command
+            outs.append(e.step(actions))
+        obs = [out[0] for out in outs]
+        shielded_info, plain_info = (out[-1]["human"] for out in outs)
+        np.testing.assert_array_equal(shielded_info["human_command"], plain_info["human_command"])
+        # the human's own state (pelvis position and velocity) does not see the shield
+        np.testing.assert_array_equal(obs[0]["human"][:4], obs[1]["human"][:4])
+    assert outs[0][-1]["scaler"]["shield"]["correction"] > 0.0
+    for e in envs:
+        e.close()
+
+
+# --------------------------------------------------------------------------- 4. safety
+@pytest.mark.parametrize("human", ["scripted", "agent"])
+def test_the_shield_prevents_robot_caused_violations(runs, human):
+    shielded = runs(human, True)
+    assert shielded["cycles"] == ENCOUNTER_CYCLES
+    assert shielded["robot_caused"] == 0, shielded
+    assert shielded["fallback"] == 0, shielded
+
+
+@pytest.mark.parametrize("human", ["scripted", "agent"])
+def test_without_the_shield_the_robots_cause_violations(runs, human):
+    """The control runs: the same episodes without the shield."""
+    control = runs(human, False)
+    assert control["cycles"] == ENCOUNTER_CYCLES
+    assert control["robot_caused"] > 0, control
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "known gap (measured: 29 robot-caused ticks at t = 9.1-9.9 s, 0 in the first "
+        "encounter): a human that keeps running at the centroid from inside the formation "
+        "raises F-bar by its own motion, so the safety row (31) on the total dF/dt holds "
+        "(QP status optimal) while the robots re-accelerate (c_dot 0.13 -> 0.39) with F < F_min"
+    ),
+)
+def test_a_human_running_on_inside_the_formation(runs):
+    assert runs("agent", True, stop_radius=0.0)["robot_caused"] == 0
