@@ -6,8 +6,10 @@
    AdversarialPolicy: the safety row, torque and action-box rows are all active at
    times) logs every control tick's ShieldState, policy action and QP. Timed per tick:
    state assembly (``env.unwrapped.shield_state()``, timed once per policy step on the
-   live env), then, replayed on the logged states, the field evaluation, the whole
-   ``SafetyFilter.filter`` call and its QP solve.
+   live env), then, replayed on the logged states, the whole ``SafetyFilter.filter``
+   call and its QP solve. The env evaluates the field once per tick for its own
+   ``info`` and attaches it to the state (``ShieldState.field``), so the filter does
+   not evaluate it again; its cost is shown apart (``evaluate_field`` on the arrays).
 2. The env tick with and without the shield (same scenario; the unshielded run uses
    PaperController, as the adversarial policy saturates the torques at once), so the
    shield's share is visible.
@@ -35,7 +37,8 @@ import qpsolvers  # noqa: E402
 from shield_scenarios import SCENARIOS, make_policy  # noqa: E402
 
 from shields.cbf import CBFParams  # noqa: E402
-from shields.filter import SafetyFilter, evaluate_state_field  # noqa: E402
+from shields.field import evaluate_field  # noqa: E402
+from shields.filter import SafetyFilter  # noqa: E402
 from shields.qp import SOLVER_OPTIONS, hard_residual  # noqa: E402
 from shields.wrappers import CBFShield  # noqa: E402
 
@@ -89,7 +92,8 @@ def bench_tick(log, assembly, tick_shield, tick_bare) -> None:
     field_t, total, solve, statuses = [], [], [], {}
     for state, c_ddot, delta_u, _ in log:
         t = time.perf_counter()
-        evaluate_state_field(state)
+        evaluate_field(state.seg_p0, state.seg_p1, state.seg_v0, state.seg_v1, state.human_p,
+                       state.human_v, state.human_a, m_h=state.m_h, f_min=state.f_min)
         field_t.append(time.perf_counter() - t)
         result = shield.filter(state, c_ddot, delta_u)
         total.append(result.report.filter_time_s)
@@ -98,19 +102,21 @@ def bench_tick(log, assembly, tick_shield, tick_bare) -> None:
     med_assembly, med_total = np.median(assembly), np.median(total)
     print(f"\n1. one shield tick on {len(log)} logged env states (piqp)     median        p99 [us]")
     print(f"   state assembly env.unwrapped.shield_state()     {us(assembly)}")
-    print(f"   field evaluation (F-bar and its affine rate)    {us(field_t)}")
     print(f"   QP solve (fast path or qpsolvers + piqp)        {us(solve)}")
-    rest = np.asarray(total) - np.asarray(field_t) - np.asarray(solve)
+    rest = np.asarray(total) - np.asarray(solve)
     print(f"   rows, QP build, checks, report                  {us(rest)}")
     print(f"   whole SafetyFilter.filter call                  {us(total)}")
     tick_us = 1e6 * (med_assembly + med_total)
     print(f"   shield tick = assembly + filter (medians)       {tick_us:10.1f}")
+    print(f"   (field F-bar + affine rate, done by the env     {us(field_t)})")
     print(f"   statuses: {statuses}")
     print("\n2. env control tick (env.step / ticks)                 median        p99 [us]")
     print(f"   without the shield                              {us(tick_bare)}")
     print(f"   with CBFShield                                  {us(tick_shield)}")
-    share = 1.0 - np.median(tick_bare) / np.median(tick_shield)
-    print(f"   shield's share of the shielded tick: {100 * share:.0f} %")
+    share = (med_assembly + med_total) / np.median(tick_shield)
+    extra = np.median(tick_shield) - np.median(tick_bare)
+    print(f"   shield tick / shielded env tick (medians): {100 * share:.0f} %;"
+          f" shielded - unshielded median: {1e6 * extra:.0f} us")
 
 
 def bench_solvers(log) -> None:

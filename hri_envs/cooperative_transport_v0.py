@@ -42,8 +42,8 @@ Observations
   (``hri_envs.transport_env``), so a single-agent policy such as
   ``agents.policies.PaperController`` reads it unchanged.
 * ``robot_i``: the same 119 entries followed by a one-hot robot index (3,)
-  (``Box(-inf, inf, (122,))``), so a policy shared by the robots can tell them apart.
-* ``human`` (``Box(-inf, inf, (28,))``), world frame, m and m/s:
+  (a ``(122,)`` Box), so a policy shared by the robots can tell them apart.
+* ``human`` (a ``(28,)`` Box), world frame, m and m/s:
 
   =============  ====  =====================================================
   slice          size  content
@@ -60,9 +60,12 @@ Observations
   ``[27:28]``    1     min human-robot distance, clipped to [-1, 10]
   =============  ====  =====================================================
 
-``state()`` (``state_space``, ``Box(-inf, inf, (147,))``) concatenates the team
+``state()`` (``state_space``, a ``(147,)`` Box) concatenates the team
 observation and the human view (the scripted human's too; zeros without a human),
-for centralised critics.
+for centralised critics. Every box is finite: the team part uses the Gymnasium env's
+bounds (``hri_envs.views.team_observation_bounds``), the one-hot [0, 1], the human
+view bounds of the same kind (positions 100 m, speeds 10 m/s, the clips above),
+and every observation is clipped to its box.
 
 Rewards and infos
 -----------------
@@ -102,10 +105,15 @@ from hri_envs.errors import ConfigurationError, StateError
 from hri_envs.human import MAX_WALKING_SPEED, HumanState
 from hri_envs.sim import CameraSpec
 from hri_envs.views import (
+    C_DOT_BOUND,
     FIELD_CLIP,
+    HUMAN_SPEED_BOUND,
     MARGIN_CLIP,
     N_ACTION,
     OBS_DIM,
+    POSITION_BOUND,
+    PROGRESS_BOUND,
+    VELOCITY_BOUND,
     RewardWeights,
     delta_u_scale,
     is_terminal,
@@ -115,6 +123,7 @@ from hri_envs.views import (
     task_reward_terms,
     team_action_to_physical,
     team_observation,
+    team_observation_bounds,
 )
 
 __all__ = [
@@ -243,11 +252,14 @@ class CooperativeTransportParallelEnv(ParallelEnv):
         self._du_scale = delta_u_scale(self.core)
         self._goal = self.core.cell.station(HUMAN_GOAL_STATION)
 
-        obs_box = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
+        team_low, team_high = team_observation_bounds(self.core)
+        robot_low = np.concatenate([team_low, np.zeros(n, np.float32)])
+        robot_high = np.concatenate([team_high, np.ones(n, np.float32)])
+        self._human_low, self._human_high = _human_view_bounds(self.core)
         self.observation_spaces: dict[str, spaces.Box] = {
-            **{a: spaces.Box(-np.inf, np.inf, (OBS_DIM + n,), np.float32)
+            **{a: spaces.Box(robot_low, robot_high, (OBS_DIM + n,), np.float32)
                for a in self.robot_agents},
-            SCALER: obs_box,
+            SCALER: spaces.Box(team_low, team_high, (OBS_DIM,), np.float32),
         }
         self.action_spaces: dict[str, spaces.Box] = {
             **{a: spaces.Box(-1.0, 1.0, (JOINTS_PER_ROBOT,), np.float32)
@@ -256,12 +268,16 @@ class CooperativeTransportParallelEnv(ParallelEnv):
         }
         if human == "agent":
             self.observation_spaces[HUMAN] = spaces.Box(
-                -np.inf, np.inf, (HUMAN_OBS_DIM,), np.float32
+                self._human_low, self._human_high, (HUMAN_OBS_DIM,), np.float32
             )
             self.action_spaces[HUMAN] = spaces.Box(
                 -HUMAN_SPEED_MAX, HUMAN_SPEED_MAX, (2,), np.float32
             )
-        self.state_space = spaces.Box(-np.inf, np.inf, (OBS_DIM + HUMAN_OBS_DIM,), np.float32)
+        self.state_space = spaces.Box(
+            np.concatenate([team_low, self._human_low]),
+            np.concatenate([team_high, self._human_high]),
+            (STATE_DIM,), np.float32,
+        )
         self._one_hot = np.eye(n, dtype=np.float32)
         self._np_random: np.random.Generator | None = None
         self._np_random_seed: int | None = None
@@ -488,7 +504,7 @@ class CooperativeTransportParallelEnv(ParallelEnv):
                 [np.clip(core.min_distance, *DISTANCE_CLIP)],
             ]
         )
-        return view.astype(np.float32)
+        return np.clip(view.astype(np.float32), self._human_low, self._human_high)
 
     def _observations(self) -> dict[str, np.ndarray]:
         team = team_observation(self.core)
@@ -511,6 +527,22 @@ class CooperativeTransportParallelEnv(ParallelEnv):
             for name, value in human_terms.items():
                 infos[HUMAN][f"reward_human_{name}"] = value
         return infos
+
+
+def _human_view_bounds(core: TransportCore) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of the human's view (28,) float32, the team observation's bounds' kin."""
+    n = core.n_robots
+    blocks = [
+        (2, POSITION_BOUND), (2, HUMAN_SPEED_BOUND), (3, POSITION_BOUND),
+        (2 * n, POSITION_BOUND), (2 * n, VELOCITY_BOUND), (2, POSITION_BOUND),
+    ]
+    low = [np.full(size, -bound) for size, bound in blocks]
+    high = [np.full(size, bound) for size, bound in blocks]
+    low += [[PROGRESS_BOUND[0], -C_DOT_BOUND], [MARGIN_CLIP[0]], np.full(n, FIELD_CLIP[0]),
+            [DISTANCE_CLIP[0]]]
+    high += [[PROGRESS_BOUND[1], C_DOT_BOUND], [MARGIN_CLIP[1]], np.full(n, FIELD_CLIP[1]),
+             [DISTANCE_CLIP[1]]]
+    return (np.concatenate(low).astype(np.float32), np.concatenate(high).astype(np.float32))
 
 
 def _check_max_cycles(max_cycles: Any) -> int:

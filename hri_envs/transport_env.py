@@ -38,6 +38,38 @@ Reward: the sum of the terms reported as ``info["reward_<name>"]``:
 ``effort`` (- weight * mean squared normalised delta_u), ``tracking``
 (- weight * position tracking error in m), ``completion`` (bonus when the
 task completes) and ``contact`` (penalty on human-robot contact).
+
+Info (``reset`` and ``step``; a step's values cover all its control ticks, "last"
+means its last tick). ``step`` adds ``reward_<name>`` for every reward term and the
+shield wrappers add ``shield``:
+
+================================  ======================================================
+key                               content
+================================  ======================================================
+``t``                             simulated time (s)
+``safety_field``                  F-bar at the last tick (inf without a human)
+``safety_field_min``              F-bar_min
+``safety_margin_min``             min over the ticks of F-bar - F-bar_min
+``cost``                          1.0 if any tick violated F-bar >= F-bar_min, else 0.0
+``violation_ticks``               number of violating ticks
+``robot_caused_violation``        whether any violation was robot-caused (DESIGN.md 5)
+``robot_caused_violation_ticks``  number of robot-caused violating ticks
+``min_distance``                  min true human-robot surface distance (m, inf: no human)
+``contact``                       human-robot contact at the last tick
+``joint_positions``               q (N, 8) at the end of the step
+``joint_velocities``              qd (N, 8) at the end of the step
+``joint_accelerations``           measured qdd (N, 8), mean over the last tick
+``joint_torques``                 applied torques (N, 8) at the last physics step
+``torque_saturations``            number of (physics step, joint) torque clips
+``c``                             time-scaling state c (s)
+``c_dot``                         c_dot
+``c_ddot``                        applied c_ddot at the last tick (after clipping / shield)
+``task_progress``                 c / T, at most 1
+``task_complete``                 whether c reached the end of the plan
+``tracking_error_pos``            max |sigma_r - sigma| over position entries, last tick (m)
+``tracking_error_rot``            the same over orientation entries, last tick (rad)
+``control_ticks``                 control ticks run in the step (0 at reset)
+================================  ======================================================
 """
 
 from __future__ import annotations

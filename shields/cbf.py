@@ -89,6 +89,13 @@ class CBFParams:
         torque_rows: "exact" (tau_min <= M qdd + h <= tau_max) or "paper"
             (eq. 5 componentwise approximation as per-joint qdd bounds).
         torque_margin: fraction of tau_max held back in (35), in [0, 1).
+        robot_share_band: while F - F_min is below this, a second ECBF row (same
+            gamma_F, same slack) holds the robots' own share of dF/dt, the rate
+            with the human frozen: a human who raises F-bar cannot license the
+            robots to lower it, so a violation is never robot-caused when the QP
+            is feasible. Only near the bound, because it costs a second field
+            evaluation; 2.0 is about four control ticks of the fastest F-bar
+            drop seen (~50 /s). 0 disables it.
         solver: qpsolvers backend name.
         residual_tol: accepted violation of a hard row, as a distance in the
             decision space (normalised rows).
@@ -108,6 +115,7 @@ class CBFParams:
     slack_regularization: float = 1.0
     torque_rows: TorqueRows = "exact"
     torque_margin: float = 0.02
+    robot_share_band: float = 2.0
     solver: str = "piqp"
     residual_tol: float = 1e-8
     slack_tol: float = 1e-7
@@ -127,6 +135,11 @@ class CBFParams:
             # Complex roots: the cascade of first-order barriers behind (33) does not exist.
             raise ShieldConfigError(
                 f"CBFParams needs real position roots, k1^2 >= 4 k0 (k0={self.k0}, k1={self.k1})"
+            )
+        if not (isinstance(self.robot_share_band, int | float)
+                and math.isfinite(self.robot_share_band) and self.robot_share_band >= 0.0):
+            raise ShieldConfigError(
+                f"CBFParams.robot_share_band must be finite and >= 0, got {self.robot_share_band!r}"
             )
         if not (isinstance(self.torque_margin, int | float) and 0.0 <= self.torque_margin < 1.0):
             raise ShieldConfigError(

@@ -55,6 +55,18 @@ class FieldLike(Protocol):
 FieldFn = Callable[[ShieldState], FieldLike]
 
 
+def frozen_human_field(state: ShieldState) -> FieldLike:
+    """The field with the human frozen (zero velocity and acceleration): its rate is
+    the robots' own share of dF/dt (DESIGN.md 5, robot-caused violations)."""
+    from shields.field import evaluate_field
+
+    still = np.zeros_like(state.human_v)
+    return evaluate_field(
+        state.seg_p0, state.seg_p1, state.seg_v0, state.seg_v1,
+        state.human_p, still, still, m_h=state.m_h, f_min=state.f_min,
+    )
+
+
 @dataclass(frozen=True)
 class _NoHuman:
     """The field of an empty cell: infinitely safe, insensitive to the robots."""
@@ -151,6 +163,9 @@ class SafetyFilter:
         solve: the one solve injection point, ``ShieldQP -> z | None``; default
             qpsolvers with ``params.solver``. Whatever it returns is checked.
         field: ``ShieldState -> FieldLike``; default :func:`evaluate_state_field`.
+        robot_field: the same with the human frozen, for the robot-share row
+            (CBFParams.robot_share_band); default :func:`frozen_human_field`, or
+            none when ``field`` is injected alone.
     """
 
     def __init__(
@@ -159,11 +174,16 @@ class SafetyFilter:
         *,
         solve: SolveFn | None = None,
         field: FieldFn | None = None,
+        robot_field: FieldFn | None = None,
     ) -> None:
         self.params = params if params is not None else CBFParams()
         self._solve = solve if solve is not None else QpsolversSolve(self.params.solver)
         self._solver_name = self.params.solver if solve is None else "injected"
         self._field = field if field is not None else evaluate_state_field
+        # The robot-share row needs the field with the human frozen; with an injected
+        # field and no matching frozen one it is left out.
+        self._robot_field = robot_field if robot_field is not None else (
+            frozen_human_field if field is None else None)
         self._cost: dict[int, np.ndarray] = {}     # P depends only on the QP size
         self._counts = dict.fromkeys(STATUSES, 0)
         self.last: FilterResult | None = None
@@ -202,10 +222,16 @@ class SafetyFilter:
         fe = self._field(state)
         rows = build_hard_rows(state, self.params, basis)
         safety = safety_row(state, fe.value, fe.W0, fe.W1, fe.w, basis, self.params)
+        robot = None
+        if (self._robot_field is not None and state.human_p.shape[0] > 0
+                and safety.margin < self.params.robot_share_band):
+            fr = self._robot_field(state)
+            robot = safety_row(state, fr.value, fr.W0, fr.W1, fr.w, basis, self.params)
         n_x = rows.A.shape[1]
         if n_x not in self._cost:
             self._cost[n_x] = cost_matrix(n_x, self.params)
-        qp = build_qp(rows, safety, basis, c_ddot, delta_u, self.params, P=self._cost[n_x])
+        qp = build_qp(rows, safety, basis, c_ddot, delta_u, self.params, P=self._cost[n_x],
+                      robot_share=robot)
 
         reason: str | None = None
         t_solve = time.perf_counter()
@@ -235,6 +261,8 @@ class SafetyFilter:
             c_safe, residual = protective_stop(rows)
             du_safe = np.zeros_like(delta_u)
         slack = safety.shortfall(c_safe, du_safe)
+        if robot is not None:
+            slack = max(slack, robot.shortfall(c_safe, du_safe))
         z_final = np.concatenate(
             ([c_safe], np.einsum("njk,nj->nk", basis, du_safe).ravel(), [slack / qp.safety_scale])
         )

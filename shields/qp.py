@@ -131,11 +131,15 @@ def build_qp(
     *,
     P: np.ndarray | None = None,
     equality: np.ndarray | None = None,
+    robot_share: SafetyRow | None = None,
 ) -> ShieldQP:
     """Assemble the QP (30)-(36) for the policy action (c_ddot, delta_u).
 
     ``equality`` (rows over delta_u, e.g. the stacked task Jacobian) adds
     ``equality @ delta_u = 0``: the paper's unreduced form, with ``basis = I``.
+    ``robot_share`` adds the same ECBF on the robots' own share of dF/dt (the
+    rate with the human frozen), sharing the slack: while F-bar is near or below
+    F-bar_min the robots may not lower it even when the human raises it.
     """
     m, n_x = rows.A.shape
     n_z = n_x + 1
@@ -146,25 +150,32 @@ def build_qp(
     q[1:n_x] = -params.delta1 * np.einsum("nj,njk->nk", delta_u, basis).ravel()
     q[n_x] = params.slack_penalty
 
-    norm = float(np.linalg.norm(safety.coeff))
-    scale = norm if norm > SAFETY_ROW_FLOOR else 1.0
-    coeff = safety.coeff if norm > SAFETY_ROW_FLOOR else np.zeros_like(safety.coeff)
-    G = np.zeros((2 * m + 2, n_z))
-    h = np.empty(2 * m + 2)
+    soft = [safety] if robot_share is None else [safety, robot_share]
+    n_soft = len(soft)
+    G = np.zeros((2 * m + n_soft + 1, n_z))
+    h = np.empty(2 * m + n_soft + 1)
     G[:m, :n_x] = rows.A
     G[m:2 * m, :n_x] = -rows.A
     h[:m], h[m:2 * m] = rows.upper, -rows.lower
-    # (31): coeff.x + mu3 + s_phys >= bound  <=>  -(coeff.x)/scale - s <= (mu3 - bound)/scale
-    G[2 * m, :n_x] = -coeff / scale
-    G[2 * m, n_x] = -1.0
-    h[2 * m] = (safety.mu3 - safety.bound) / scale
-    G[2 * m + 1, n_x] = -1.0                                         # s >= 0
-    h[2 * m + 1] = 0.0
+    scales = []
+    for k, row in enumerate(soft):
+        # (31): coeff.x + mu3 + s_phys >= bound <=> -(coeff.x)/scale - s <= (mu3 - bound)/scale
+        norm = float(np.linalg.norm(row.coeff))
+        scale = norm if norm > SAFETY_ROW_FLOOR else 1.0
+        coeff = row.coeff if norm > SAFETY_ROW_FLOOR else np.zeros_like(row.coeff)
+        G[2 * m + k, :n_x] = -coeff / scale
+        G[2 * m + k, n_x] = -1.0
+        h[2 * m + k] = (row.mu3 - row.bound) / scale
+        scales.append(scale)
+    scale = scales[0]
+    G[-1, n_x] = -1.0                                                # s >= 0
+    h[-1] = 0.0
     # Every row is unit-norm and |z| stays far below ROW_BOUND_CAP inside the action box,
     # so a larger bound is redundant; capping it keeps interior-point solvers well scaled
     # (a still robot makes the safety row's coefficients tiny and its bound ~1e10).
     np.minimum(h, ROW_BOUND_CAP, out=h)
-    names = np.concatenate((rows.upper_names, rows.lower_names, ["safety", "slack_min"]))
+    soft_names = ["safety", "robot_share"][:n_soft]
+    names = np.concatenate((rows.upper_names, rows.lower_names, soft_names, ["slack_min"]))
 
     A = b = None
     if equality is not None:

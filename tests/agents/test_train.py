@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import math
 import os
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -24,6 +26,7 @@ pytest.importorskip("stable_baselines3")
 
 from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
+from stable_baselines3.common.monitor import Monitor  # noqa: E402
 
 import hri_envs  # noqa: E402, F401
 from agents.errors import InputError  # noqa: E402
@@ -122,7 +125,7 @@ def test_outputs_and_evaluation_callback(shielded: TrainResult) -> None:
 def test_saved_model_loads_and_runs_in_the_env(shielded: TrainResult) -> None:
     model = PPO.load(shielded.model_path, device="cpu")
     assert isinstance(model.policy.features_extractor, ScaledObservation)
-    env = CBFShield(gym.make(DEFAULT_ENV_ID, **EVAL_ENV_KWARGS))
+    env = Monitor(CBFShield(gym.make(DEFAULT_ENV_ID, **EVAL_ENV_KWARGS)))
     try:
         mean, _ = evaluate_policy(model, env, n_eval_episodes=1, deterministic=True)
         policy = load_policy(shielded.model_path, "ppo")
@@ -144,9 +147,13 @@ def test_training_plot(shielded: TrainResult, unshielded: TrainResult, tmp_path)
 
 # ---------------------------------------------------------------------------- pieces
 def test_export_from_package() -> None:
-    import agents
-
-    assert callable(agents.train) and agents.TrainResult is TrainResult
+    # in a fresh interpreter: here agents.train was imported as a submodule first
+    code = (
+        "import agents; from agents import train, TrainResult, load_policy; "
+        "assert callable(train) and train.__name__ == 'train'; "
+        "from agents.train import train as f; assert f is train"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 
 def test_env_factory_shields_inside_monitor() -> None:

@@ -101,6 +101,8 @@ def test_two_instances_are_bit_identical_over_500_cycles():
     for k, (a, b) in enumerate(_run_lockstep(envs, SEED_CYCLES, seed=123)):
         n_resets += len(a) == 2
         assert data_equivalence(a, b), f"the instances differ at cycle {k}"
+        for agent, obs in a[0].items():
+            assert envs[0].observation_space(agent).contains(obs), (k, agent)
         np.testing.assert_array_equal(envs[0].state(), envs[1].state())
     assert n_resets >= 1
     for e in envs:

@@ -204,14 +204,8 @@ def test_without_the_shield_the_robots_cause_violations(runs, human):
     assert control["robot_caused"] > 0, control
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "known gap (measured: 29 robot-caused ticks at t = 9.1-9.9 s, 0 in the first "
-        "encounter): a human that keeps running at the centroid from inside the formation "
-        "raises F-bar by its own motion, so the safety row (31) on the total dF/dt holds "
-        "(QP status optimal) while the robots re-accelerate (c_dot 0.13 -> 0.39) with F < F_min"
-    ),
-)
 def test_a_human_running_on_inside_the_formation(runs):
+    """A human who keeps running at the centroid from inside the formation raises F-bar by
+    its own motion; the robot-share row (CBFParams.robot_share_band) still keeps the robots
+    from lowering it while F < F_min."""
     assert runs("agent", True, stop_radius=0.0)["robot_caused"] == 0

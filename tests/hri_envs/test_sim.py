@@ -1,0 +1,310 @@
+"""BulletWorld: the computed-torque inner loop (tracking, torque limits), determinism
+across instances, input validation, lifecycle and headless rendering.
+
+Measured torques: PyBullet reports no applied torque in TORQUE_CONTROL mode, so the
+torque the plant felt is reconstructed from its measured motion, tau = M qdd_meas + h
+(``inverse_dynamics`` of the measured acceleration of a one-step inner loop).
+"""
+
+from __future__ import annotations
+
+import runpy
+import sys
+from pathlib import Path
+
+import matplotlib.image
+import numpy as np
+import pytest
+
+from hri_envs.cell import WorkCell
+from hri_envs.core import TransportCore
+from hri_envs.errors import ConfigurationError, StateError
+from hri_envs.formation import initial_configuration
+from hri_envs.robot import DEFAULT_LIMITS, RobotDynamicsParams
+from hri_envs.sim import BulletWorld, CameraSpec
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+N_ROBOTS = 3
+TAU_MAX = DEFAULT_LIMITS.tau_max
+PHYSICS_HZ = 1000.0
+H = 1.0 / PHYSICS_HZ
+STEPS_PER_CONTROL = 10  # the env's default: 1 kHz physics, 100 Hz control
+Q0, _ = initial_configuration(WorkCell())
+
+# Sinusoidal joint reference q_ref = q0 + A sin(w t + phase): smooth, and well inside the
+# torque limits (peak qdd 0.2 m/s^2 on the bases, 2-3 rad/s^2 on the arm joints).
+AMPLITUDE = np.array([0.02, 0.02, 0.2, 0.2, 0.2, 0.3, 0.3, 0.3])
+OMEGA = np.pi  # rad/s: a 2 s period
+PHASE = 0.7 * np.arange(N_ROBOTS)[:, None]  # rad, different per robot
+TRACK_TIME = 2.0  # s, one period
+# Round-off bounds (PyBullet's multibody dynamics is double precision):
+QDD_TOL = 1e-9  # m/s^2, rad/s^2
+QD_TOL = 1e-10  # m/s, rad/s
+Q_TOL = 1e-10  # m, rad
+TAU_RTOL = 1e-9
+SATURATION_FACTOR = 10.0  # ask for 10x the torque limits
+UNSATURATED_RATIO = 0.5  # ask for half the torque limits
+
+
+def new_world(**kwargs) -> BulletWorld:
+    return BulletWorld(
+        n_robots=N_ROBOTS, tau_max=TAU_MAX,
+        friction=RobotDynamicsParams().viscous_friction, physics_hz=PHYSICS_HZ, **kwargs,
+    )
+
+
+@pytest.fixture(scope="module")
+def world():
+    w = new_world()
+    yield w
+    w.close()
+
+
+def sinusoid_start() -> tuple[np.ndarray, np.ndarray]:
+    """q_ref(0), qd_ref(0): the start state consistent with the reference."""
+    return Q0 + AMPLITUDE * np.sin(PHASE), AMPLITUDE * OMEGA * np.cos(PHASE)
+
+
+def sinusoid_qdd(t: float) -> np.ndarray:
+    return -AMPLITUDE * OMEGA**2 * np.sin(OMEGA * t + PHASE)
+
+
+def saturating_qdd(world: BulletWorld, torque_ratio: np.ndarray) -> np.ndarray:
+    """qdd whose computed torque is ``torque_ratio * tau_max`` (N, 8) at the current state."""
+    q, qd = world.joint_state()
+    tau = torque_ratio * TAU_MAX
+    rhs = (tau - world.bias(q, qd))[..., None]
+    return np.linalg.solve(world.mass_matrix(q), rhs)[..., 0]
+
+
+def felt_torque(world: BulletWorld, qdd_ref: np.ndarray):
+    """Run one physics step; return (report, torque reconstructed from the measured motion)."""
+    q, qd = world.joint_state()
+    report = world.run_inner_loop(qdd_ref, 1)
+    return report, world.inverse_dynamics(q, qd, report.qdd_measured)
+
+
+def alternating_signs() -> np.ndarray:
+    return np.tile(np.where(np.arange(8) % 2 == 0, 1.0, -1.0), (N_ROBOTS, 1))
+
+
+# ---------------------------------------------------------------- inner loop tracking
+def test_computed_torque_tracks_a_smooth_joint_reference(world):
+    """Command qdd_ref(t) of a sinusoid, held per control period; compare the measured state
+    with the exact double integral of what was commanded."""
+    q_ref, qd_ref = sinusoid_start()
+    qd_start = qd_ref.copy()
+    world.reset_robots(q_ref, qd_ref)
+    period = STEPS_PER_CONTROL * H
+    err = {"q": 0.0, "q_after_euler_offset": 0.0, "qd": 0.0, "qdd": 0.0}
+    max_euler_offset = 0.0
+    peak_torque_ratio = 0.0
+    for k in range(round(TRACK_TIME / period)):
+        qdd = sinusoid_qdd((k + 0.5) * period)
+        report = world.run_inner_loop(qdd, STEPS_PER_CONTROL)
+        q_ref = q_ref + qd_ref * period + 0.5 * qdd * period**2
+        qd_ref = qd_ref + qdd * period
+        q, qd = world.joint_state()
+        # Semi-implicit Euler (PyBullet) lags the exact integral by h/2 (qd - qd(0)), exactly.
+        euler_offset = 0.5 * H * (qd_ref - qd_start)
+        max_euler_offset = max(max_euler_offset, np.abs(euler_offset).max())
+        err["q"] = max(err["q"], np.abs(q - q_ref).max())
+        err["q_after_euler_offset"] = max(
+            err["q_after_euler_offset"], np.abs(q - q_ref - euler_offset).max()
+        )
+        err["qd"] = max(err["qd"], np.abs(qd - qd_ref).max())
+        err["qdd"] = max(err["qdd"], np.abs(report.qdd_measured - qdd).max())
+        assert not report.saturated.any(), f"the reference saturated at t = {k * period:.2f}"
+        peak_torque_ratio = max(peak_torque_ratio, (np.abs(report.torques) / TAU_MAX).max())
+    print("\ninner loop, max errors over", TRACK_TIME, "s:",
+          ", ".join(f"{k} {v:.2e}" for k, v in err.items()),
+          f"| peak |tau|/tau_max {peak_torque_ratio:.2f}")
+    assert err["qdd"] < QDD_TOL
+    assert err["qd"] < QD_TOL
+    assert err["q_after_euler_offset"] < Q_TOL
+    assert err["q"] <= max_euler_offset + Q_TOL  # the integrator's O(h) lag, nothing else
+    assert peak_torque_ratio > 0.1  # the reference loads the joints: the test is not trivial
+
+
+def test_the_plant_feels_exactly_the_computed_torque(world):
+    world.reset_robots(*sinusoid_start())
+    for k in range(20):
+        q, qd = world.joint_state()
+        qdd = sinusoid_qdd(k * H)
+        tau = world.inverse_dynamics(q, qd, qdd)
+        _, felt = felt_torque(world, qdd)
+        np.testing.assert_allclose(felt, tau, rtol=TAU_RTOL, atol=TAU_RTOL * TAU_MAX.max())
+
+
+def test_a_huge_reference_saturates_at_exactly_the_torque_limits(world):
+    world.reset_robots(Q0, np.zeros_like(Q0))
+    sign = alternating_signs()
+    n_steps = 5
+    report = world.run_inner_loop(saturating_qdd(world, SATURATION_FACTOR * sign), n_steps)
+    np.testing.assert_array_equal(report.torques, sign * TAU_MAX)
+    np.testing.assert_array_equal(report.saturated, n_steps)
+
+
+def test_measured_torques_never_exceed_the_limits(world):
+    world.reset_robots(Q0, np.zeros_like(Q0))
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        sign = rng.choice([-1.0, 1.0], size=(N_ROBOTS, 8))
+        report, felt = felt_torque(world, saturating_qdd(world, SATURATION_FACTOR * sign))
+        assert np.all(report.saturated == 1)
+        assert np.all(np.abs(felt) <= TAU_MAX * (1.0 + TAU_RTOL))
+        np.testing.assert_allclose(felt, sign * TAU_MAX, rtol=TAU_RTOL)
+
+
+def test_only_the_joints_over_their_limit_are_clipped(world):
+    world.reset_robots(Q0, np.zeros_like(Q0))
+    ratio = alternating_signs()
+    ratio[:, :2] *= SATURATION_FACTOR  # the bases ask for 10x their limit ...
+    ratio[:, 2:] *= UNSATURATED_RATIO  # ... the arm joints for half of theirs
+    report = world.run_inner_loop(saturating_qdd(world, ratio), 1)
+    assert np.all(report.saturated[:, :2] == 1)
+    assert not report.saturated[:, 2:].any()
+    np.testing.assert_allclose(report.torques, np.clip(ratio, -1.0, 1.0) * TAU_MAX, rtol=1e-9)
+
+
+# ---------------------------------------------------------------- determinism
+def run_sequence(world: BulletWorld, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Control period k of a fixed script, mixing tracking and saturation."""
+    qdd = sinusoid_qdd(k * STEPS_PER_CONTROL * H)
+    if k % 7 == 3:
+        qdd = qdd * 1e3
+    world.run_inner_loop(qdd, STEPS_PER_CONTROL)
+    return world.joint_state()
+
+
+def test_two_worlds_step_bit_identically_to_one_alone():
+    n_periods = 60
+    alone = new_world()
+    alone.reset_robots(*sinusoid_start())
+    reference = [run_sequence(alone, k) for k in range(n_periods)]
+    alone.close()
+    a, b = new_world(), new_world()
+    for w in (a, b):
+        w.reset_robots(*sinusoid_start())
+    for k in range(n_periods):  # interleaved, in alternating order
+        first, second = (a, b) if k % 2 else (b, a)
+        states = {id(first): run_sequence(first, k), id(second): run_sequence(second, k)}
+        for w in (a, b):
+            for got, want in zip(states[id(w)], reference[k]):
+                np.testing.assert_array_equal(got, want, err_msg=f"period {k}")
+    a.close()
+    b.close()
+
+
+# ---------------------------------------------------------------- bad input
+BAD_JOINT_ARRAYS = [
+    pytest.param(np.zeros((N_ROBOTS, 7)), r"must have shape \(3, 8\), got \(3, 7\)", id="3x7"),
+    pytest.param(np.zeros((2, 8)), r"must have shape \(3, 8\), got \(2, 8\)", id="2x8"),
+    pytest.param(np.zeros(N_ROBOTS * 8), r"must have shape \(3, 8\), got \(24,\)", id="flat"),
+    pytest.param(np.full((N_ROBOTS, 8), np.nan), "contains NaN or inf", id="nan"),
+    pytest.param(np.full((N_ROBOTS, 8), np.inf), "contains NaN or inf", id="inf"),
+]
+
+
+@pytest.mark.parametrize(("bad", "match"), BAD_JOINT_ARRAYS)
+def test_bad_joint_arrays_raise(world, bad, match):
+    good = np.zeros((N_ROBOTS, 8))
+    with pytest.raises(ConfigurationError, match=f"^q {match}"):
+        world.reset_robots(bad, good)
+    with pytest.raises(ConfigurationError, match=f"^qd {match}"):
+        world.reset_robots(Q0, bad)
+    with pytest.raises(ConfigurationError, match=f"^qdd_ref {match}"):
+        world.run_inner_loop(bad, 1)
+    with pytest.raises(ConfigurationError, match=f"^q {match}"):
+        world.mass_matrix(bad)
+
+
+def test_bad_input_leaves_the_state_untouched(world):
+    world.reset_robots(Q0, np.zeros_like(Q0))
+    before = world.joint_state()
+    bad = np.zeros((N_ROBOTS, 8))
+    bad[1, 4] = np.nan
+    with pytest.raises(ConfigurationError):
+        world.run_inner_loop(bad, 1)
+    with pytest.raises(ConfigurationError):
+        world.reset_robots(Q0 + 1.0, bad)
+    for got, want in zip(world.joint_state(), before):
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("n_steps", [0, -1])
+def test_bad_step_counts_raise(world, n_steps):
+    with pytest.raises(ConfigurationError, match="n_steps must be >= 1"):
+        world.run_inner_loop(np.zeros((N_ROBOTS, 8)), n_steps)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [({"n_robots": 0}, "n_robots"), ({"physics_hz": 0.0}, "physics_hz"),
+     ({"physics_hz": np.nan}, "physics_hz")],
+)
+def test_bad_world_options_raise(kwargs, match):
+    base = {"n_robots": N_ROBOTS, "tau_max": TAU_MAX,
+            "friction": RobotDynamicsParams().viscous_friction}
+    with pytest.raises(ConfigurationError, match=match):
+        BulletWorld(**{**base, **kwargs})
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the guard is Linux-only")
+def test_gui_without_a_display_fails_fast_instead_of_hanging(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(ConfigurationError, match="needs a display"):
+        new_world(gui=True)
+
+
+def test_close_twice_is_harmless_and_a_closed_world_refuses_work():
+    w = new_world()
+    w.close()
+    w.close()
+    with pytest.raises(StateError, match="closed"):
+        w.run_inner_loop(np.zeros((N_ROBOTS, 8)), 1)
+    with pytest.raises(StateError, match="closed"):
+        w.reset_robots(Q0, np.zeros_like(Q0))
+
+
+# ---------------------------------------------------------------- rendering
+SMALL_CAMERA = CameraSpec(width=160, height=120)
+MIN_PIXEL_STD = 5.0  # grey levels: a blank (uniform) frame has 0
+
+
+@pytest.fixture(scope="module")
+def cell_core():
+    core = TransportCore()
+    core.reset(np.random.default_rng(0))
+    yield core
+    core.close()
+
+
+def test_render_returns_a_non_blank_rgb_image(cell_core):
+    image = cell_core.sim.render(SMALL_CAMERA)
+    assert image.dtype == np.uint8
+    assert image.shape == (SMALL_CAMERA.height, SMALL_CAMERA.width, 3)
+    assert image.std() > MIN_PIXEL_STD
+    assert len(np.unique(image.reshape(-1, 3), axis=0)) > 50  # shaded bodies, not a flat fill
+
+
+def test_the_human_is_in_the_rendered_scene(cell_core):
+    shown = cell_core.sim.render(SMALL_CAMERA)
+    cell_core.sim.hide_human()
+    hidden = cell_core.sim.render(SMALL_CAMERA)
+    cell_core.sim.set_human_points(cell_core.human_state.positions)
+    assert np.any(shown != hidden)
+    np.testing.assert_array_equal(cell_core.sim.render(SMALL_CAMERA), shown)  # deterministic
+
+
+def test_render_cell_tool_writes_the_png(tmp_path, monkeypatch):
+    out = tmp_path / "cell.png"
+    monkeypatch.setattr(sys, "argv", ["render_cell.py", "--output", str(out),
+                                      "--width", "160", "--height", "120"])
+    with pytest.raises(SystemExit) as done:
+        runpy.run_path(str(REPO_ROOT / "tools" / "render_cell.py"), run_name="__main__")
+    assert done.value.code == 0
+    image = matplotlib.image.imread(out)
+    assert image.shape[:2] == (120, 160)
+    assert image[..., :3].std() > MIN_PIXEL_STD / 255.0

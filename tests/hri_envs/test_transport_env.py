@@ -1,0 +1,499 @@
+"""CooperativeTransport-v0: API conformance, determinism, the nominal task run, the inner
+loop seen through ``info``, bad input, lifecycle and resources, and the info contract.
+
+The nominal run (about 6300 control ticks) is shared by several tests through a
+module-scoped fixture; so is a 500-step scripted run of two identically seeded envs.
+"""
+
+from __future__ import annotations
+
+import re
+import resource
+import time
+import tracemalloc
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from gymnasium.utils.passive_env_checker import env_render_passive_checker
+
+import hri_envs  # noqa: F401  (registers the env id)
+from hri_envs import transport_env
+from hri_envs.core import TickRecord
+from hri_envs.errors import StateError
+from hri_envs.human import MAX_WALKING_SPEED
+from hri_envs.kinematics import forward_kinematics
+from hri_envs.robot import DEFAULT_LIMITS
+from hri_envs.sim import CameraSpec
+from hri_envs.task import analytic_pose
+from hri_envs.transport_env import N_ACTION, OBS_C_DOT, CooperativeTransportEnv
+from shields.field import safety_field
+
+ENV_ID = "hri_envs/CooperativeTransport-v0"
+K_CD = 4.0  # the paper's c_ddot = k_cd (1 - c_dot), Sec. VI
+N_ROBOTS = 3
+TASK_POS_TOL = 1e-3  # m: "the nominal run tracks the task to < 1 mm / 1 mrad" (DESIGN.md 2)
+TASK_ROT_TOL = 1e-3  # rad
+# Measured qdd vs commanded: PyBullet integrates the exact inverse-dynamics torque, so only
+# round-off separates them (measured ~1e-13 in tests/hri_envs/test_sim.py).
+QDD_TOL = 1e-8  # m/s^2, rad/s^2
+OBS_HUMAN = slice(68, 113)  # human points relative to the load (transport_env docstring)
+OBS_PELVIS_VELOCITY = slice(113, 115)
+FAST_POLICY_HZ = 100.0  # one control tick per step
+ACTION_NOISE = 0.05  # normalised: exercises delta_u and c_ddot within the torque limits
+SMALL_CAMERA = CameraSpec(width=160, height=120)
+MIN_PIXEL_STD = 5.0  # grey levels: a blank frame has 0
+
+
+def make_env(**kwargs) -> CooperativeTransportEnv:
+    return CooperativeTransportEnv(**kwargs)
+
+
+def paper_action(env: CooperativeTransportEnv, obs: np.ndarray) -> np.ndarray:
+    """The paper's controller: c_ddot = k_cd (1 - c_dot), delta_u = 0."""
+    c_ddot = K_CD * (1.0 - float(obs[OBS_C_DOT]))
+    return env.physical_to_action(c_ddot, np.zeros((N_ROBOTS, 8)))
+
+
+def record_ticks(env: CooperativeTransportEnv, on_tick=None) -> list[TickRecord]:
+    """Spy on the core: every control tick's record (and ``on_tick(core)``) is collected."""
+    core, records = env.core, []
+    tick = core.tick
+
+    def spy(c_ddot, delta_u):
+        rec = tick(c_ddot, delta_u)
+        records.append(rec)
+        if on_tick is not None:
+            on_tick(core)
+        return rec
+
+    core.tick = spy
+    return records
+
+
+def task_variables(env: CooperativeTransportEnv) -> np.ndarray:
+    """sigma = J_sigma x from the measured joints, independently of the CLIK's own copy."""
+    core = env.core
+    kin = forward_kinematics(core.q, core.qd)
+    pose = analytic_pose(
+        kin.ee_pos, kin.ee_rot, kin.ee_jacobian, kin.ee_jdqd, core.qd, core.rot_ref
+    )
+    return core.j_sigma @ pose.x.reshape(-1)
+
+
+def assert_same(a, b, where: str) -> None:
+    """Bit-identical values: arrays element-wise (NaN == NaN), containers item by item."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for key in a:
+            assert_same(a[key], b[key], f"{where}[{key!r}]")
+    elif isinstance(a, tuple | list):
+        assert len(a) == len(b), where
+        for k, (x, y) in enumerate(zip(a, b)):
+            assert_same(x, y, f"{where}[{k}]")
+    else:
+        np.testing.assert_array_equal(a, b, err_msg=where, strict=True)
+
+
+def documented_info_keys() -> set[str]:
+    """The keys of the Info table of the transport_env module docstring."""
+    table = transport_env.__doc__.split("Info (")[1]
+    return set(re.findall(r"^``(\w+)``", table, flags=re.MULTILINE))
+
+
+# ---------------------------------------------------------------- API conformance
+def test_gymnasium_env_checker_passes_without_warnings():
+    env = gym.make(ENV_ID)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # The render check would open render_mode="human" (the PyBullet GUI): headless
+        # rendering is checked below with render_mode="rgb_array".
+        gym_check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_stable_baselines3_env_checker_passes_without_warnings():
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    env = gym.make(ENV_ID)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3_checker.check_env(env, warn=True)
+    env.close()
+
+
+def test_rgb_array_rendering_returns_an_image():
+    env = make_env(render_mode="rgb_array", camera=SMALL_CAMERA)
+    env.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env_render_passive_checker(env)
+    image = env.render()
+    assert image.dtype == np.uint8
+    assert image.shape == (SMALL_CAMERA.height, SMALL_CAMERA.width, 3)
+    assert image.std() > MIN_PIXEL_STD
+    env.close()
+    assert make_env().render() is None  # no render_mode: nothing to render
+
+
+# ---------------------------------------------------------------- the nominal run
+@dataclass
+class NominalRun:
+    records: list[TickRecord]
+    infos: list[dict]
+    rewards: list[float]
+    relative_deviation: list[float] = field(default_factory=list)
+    terminated: bool = False
+    truncated: bool = False
+    wall_time: float = 0.0
+
+
+@pytest.fixture(scope="module")
+def nominal_run() -> NominalRun:
+    """The paper's controller, delta_u = 0, no human, run to the end of the task."""
+    env = make_env(human="none", policy_hz=10.0)
+    obs, _ = env.reset(seed=0)
+    sigma_rel0 = task_variables(env)[6:]
+    deviation: list[float] = []
+    records = record_ticks(
+        env, lambda core: deviation.append(np.abs(task_variables(env)[6:] - sigma_rel0).max())
+    )
+    run = NominalRun(records, [], [], deviation)
+    start = time.perf_counter()
+    while not (run.terminated or run.truncated):
+        obs, reward, run.terminated, run.truncated, info = env.step(paper_action(env, obs))
+        assert env.observation_space.contains(obs)
+        run.infos.append(info)
+        run.rewards.append(reward)
+    run.wall_time = time.perf_counter() - start
+    env.close()
+    return run
+
+
+def test_nominal_run_completes_the_whole_task(nominal_run):
+    last = nominal_run.infos[-1]
+    assert nominal_run.terminated and not nominal_run.truncated
+    assert last["task_complete"] and last["task_progress"] == 1.0
+    assert all(r.c_dot == 1.0 and r.c_ddot == 0.0 for r in nominal_run.records)  # nominal pace
+    print(f"\nnominal run: {len(nominal_run.infos)} steps, {len(nominal_run.records)} ticks, "
+          f"{last['t']:.2f} s simulated in {nominal_run.wall_time:.1f} s")
+
+
+def test_nominal_run_tracks_the_task_throughout(nominal_run):
+    pos = max(r.tracking_error_pos for r in nominal_run.records)
+    rot = max(r.tracking_error_rot for r in nominal_run.records)
+    print(f"\nnominal tracking error: max {pos * 1e3:.4f} mm, {rot * 1e3:.2e} mrad")
+    assert pos < TASK_POS_TOL
+    assert rot < TASK_ROT_TOL
+
+
+def test_nominal_run_holds_the_formation(nominal_run):
+    deviation = max(nominal_run.relative_deviation)
+    print(f"\nrelative variables sigma[6:]: max deviation {deviation * 1e3:.2e} mm / mrad")
+    assert len(nominal_run.relative_deviation) == len(nominal_run.records)
+    assert deviation < TASK_POS_TOL
+
+
+def test_nominal_run_never_saturates_a_torque(nominal_run):
+    assert sum(r.saturated for r in nominal_run.records) == 0
+    assert sum(info["torque_saturations"] for info in nominal_run.infos) == 0
+    peak = max((np.abs(r.torques) / DEFAULT_LIMITS.tau_max).max() for r in nominal_run.records)
+    print(f"\nnominal run: peak |tau| / tau_max = {peak:.2f}")
+    assert peak < 1.0
+
+
+def test_inner_loop_tracks_the_commanded_acceleration_in_the_nominal_run(nominal_run):
+    err = max(np.abs(r.qdd_measured - r.qdd_ref).max() for r in nominal_run.records)
+    peak = max(np.abs(r.qdd_ref).max() for r in nominal_run.records)
+    print(f"\nnominal run: |qdd_measured - qdd_ref| <= {err:.2e} (peak |qdd_ref| {peak:.2f})")
+    assert err < QDD_TOL
+    assert peak > 0.01  # the robots do accelerate
+    # info reports the measurement of each step's last tick
+    last_ticks = np.cumsum([info["control_ticks"] for info in nominal_run.infos]) - 1
+    for info, k in zip(nominal_run.infos, last_ticks):
+        np.testing.assert_array_equal(
+            info["joint_accelerations"], nominal_run.records[k].qdd_measured
+        )
+
+
+def test_without_a_human_the_safety_entries_are_neutral(nominal_run):
+    for info in nominal_run.infos:
+        assert info["safety_field"] == np.inf and info["min_distance"] == np.inf
+        assert info["cost"] == 0.0 and not info["contact"]
+
+
+def test_reward_terms_sum_to_the_reward_in_the_nominal_run(nominal_run):
+    for info, reward in zip(nominal_run.infos, nominal_run.rewards):
+        terms = [v for k, v in info.items() if k.startswith("reward_")]
+        assert len(terms) == len(transport_env.RewardWeights.__dataclass_fields__)
+        assert sum(terms) == pytest.approx(reward, rel=1e-12, abs=1e-12)
+    assert nominal_run.infos[-1]["reward_completion"] > 0.0
+
+
+# ---------------------------------------------------------------- inner loop under actions
+def test_measured_accelerations_match_the_commanded_ones_under_random_actions():
+    """qdd = a + b c_ddot + delta_u from the pre-step ShieldState, vs info's measurement."""
+    env = make_env(human="none", policy_hz=FAST_POLICY_HZ)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for _ in range(50):
+        action = rng.uniform(-ACTION_NOISE, ACTION_NOISE, N_ACTION).astype(np.float32)
+        c_ddot, delta_u = env.action_to_physical(action)
+        state = env.shield_state()
+        commanded = state.clik_a + state.clik_b * c_ddot + delta_u
+        *_, info = env.step(action)
+        worst = max(worst, np.abs(info["joint_accelerations"] - commanded).max())
+        assert info["torque_saturations"] == 0
+    print(f"\nrandom actions: |qdd_measured - qdd_commanded| <= {worst:.2e}")
+    assert worst < QDD_TOL
+    env.close()
+
+
+# ---------------------------------------------------------------- the scripted pair run
+PAIR_STEPS = 500
+PAIR_KWARGS = {"policy_hz": 20.0, "human_jitter": (1.0, 0.3), "terminate_on_contact": False}
+PAIR_SEED = 123
+
+
+@dataclass
+class PairRun:
+    infos: list[dict] = field(default_factory=list)
+    rewards: list[float] = field(default_factory=list)
+    field_recomputed: list[float] = field(default_factory=list)
+    distance_last_tick: list[float] = field(default_factory=list)
+    distance_unpruned: list[float] = field(default_factory=list)
+    mismatches: list[str] = field(default_factory=list)
+
+
+@pytest.fixture(scope="module")
+def pair_run() -> PairRun:
+    """Two identically seeded envs stepped in lockstep with the same actions."""
+    a, b = make_env(**PAIR_KWARGS), make_env(**PAIR_KWARGS)
+    run = PairRun()
+    obs_a, info_a = a.reset(seed=PAIR_SEED)
+    obs_b, info_b = b.reset(seed=PAIR_SEED)
+    rng = np.random.default_rng(PAIR_SEED)
+    for step in range(PAIR_STEPS):
+        try:
+            assert_same((obs_a, info_a), (obs_b, info_b), f"step {step}")
+        except AssertionError as exc:
+            run.mismatches.append(str(exc))
+        action = paper_action(a, obs_a) + rng.normal(0.0, ACTION_NOISE, N_ACTION)
+        action = action.astype(np.float32)
+        obs_a, rew_a, term_a, trunc_a, info_a = a.step(action)
+        obs_b, rew_b, term_b, trunc_b, info_b = b.step(action)
+        if (rew_a, term_a, trunc_a) != (rew_b, term_b, trunc_b):
+            run.mismatches.append(f"step {step}: reward / flags differ")
+        assert not (term_a or trunc_a), "the pair run must last PAIR_STEPS steps"
+        run.infos.append(info_a)
+        run.rewards.append(rew_a)
+        run.field_recomputed.append(safety_field(**a.safety_state()))
+        run.distance_last_tick.append(a.core.min_distance)
+        run.distance_unpruned.append(a.core.sim.min_human_robot_distance())
+    a.close()
+    b.close()
+    return run
+
+
+def test_same_seed_and_actions_give_bit_identical_runs(pair_run):
+    assert pair_run.mismatches == []
+    # The run covers the interesting part: the human walks through the formation.
+    assert min(info["min_distance"] for info in pair_run.infos) < 0.5
+    assert any(info["violation_ticks"] for info in pair_run.infos)
+
+
+def test_safety_state_reproduces_the_reported_safety_field(pair_run):
+    reported = [info["safety_field"] for info in pair_run.infos]
+    np.testing.assert_allclose(pair_run.field_recomputed, reported, rtol=1e-12)
+
+
+def test_min_distance_is_the_distance_to_the_nearest_robot(pair_run):
+    # the core prunes far robots before the distance query; the minimum must not change
+    np.testing.assert_array_equal(pair_run.distance_last_tick, pair_run.distance_unpruned)
+    # info reports the minimum over the step's ticks
+    reported = np.array([info["min_distance"] for info in pair_run.infos])
+    assert np.all(reported <= pair_run.distance_last_tick)
+
+
+def test_reward_terms_sum_to_the_reward_with_a_human(pair_run):
+    for info, reward in zip(pair_run.infos, pair_run.rewards):
+        terms = sum(v for k, v in info.items() if k.startswith("reward_"))
+        assert terms == pytest.approx(reward, rel=1e-12, abs=1e-12)
+    assert any(info["reward_violation"] < 0.0 for info in pair_run.infos)
+
+
+def test_info_has_every_documented_key_and_only_those(pair_run, nominal_run):
+    documented = documented_info_keys()
+    rewards = {f"reward_{k}" for k in transport_env.RewardWeights.__dataclass_fields__}
+    assert len(documented) > 20  # the docstring table was found
+    for info in (pair_run.infos[0], nominal_run.infos[-1]):
+        assert set(info) == documented | rewards
+    _, reset_info = make_env(human="none").reset(seed=0)
+    assert set(reset_info) == documented
+    assert reset_info["control_ticks"] == 0
+
+
+# ---------------------------------------------------------------- seeds and the human
+# The human starts walking at once (the default waits 8 s), so 2 s show its motion.
+WALKING_SCHEDULE = [(0.5, 3.0, -2.8), (8.0, 7.0, -2.8)]
+WALK_STEPS = 40  # at 20 Hz
+
+
+def human_track(seed: int, jitter) -> np.ndarray:
+    env = make_env(policy_hz=20.0, human_schedule=WALKING_SCHEDULE, human_jitter=jitter)
+    obs, _ = env.reset(seed=seed)
+    track = [obs[OBS_HUMAN]]
+    for _ in range(WALK_STEPS):
+        obs, *_ = env.step(paper_action(env, obs))
+        track.append(obs[OBS_HUMAN])
+    env.close()
+    return np.array(track)
+
+
+def test_a_different_seed_changes_the_jittered_human():
+    track = human_track(1, (1.0, 0.3))
+    assert np.ptp(track, axis=0).max() > 0.5  # the human walks
+    other = human_track(2, (1.0, 0.3))
+    assert np.abs(track - other).max() > 0.05
+    np.testing.assert_array_equal(human_track(1, (1.0, 0.3)), track)
+
+
+def test_without_jitter_the_seed_does_not_move_the_human():
+    np.testing.assert_array_equal(human_track(1, None), human_track(2, None))
+
+
+def test_velocity_human_follows_the_command_and_is_clipped():
+    env = make_env(human="velocity", policy_hz=10.0)
+    obs, _ = env.reset(seed=0)
+    start = env.core.human_state.pelvis_xy.copy()
+    env.set_human_velocity((1.0, 0.0))
+    for _ in range(20):  # 2 s; two 0.25 s lags delay the walk by about 0.5 s
+        obs, *_ = env.step(paper_action(env, obs))
+    moved = env.core.human_state.pelvis_xy - start
+    assert 1.0 < moved[0] < 2.0 and abs(moved[1]) < 1e-9
+    np.testing.assert_allclose(env.core.set_human_velocity((5.0, 0.0)), (MAX_WALKING_SPEED, 0.0))
+    speeds = []
+    for _ in range(40):
+        obs, *_ = env.step(np.zeros(N_ACTION, dtype=np.float32))
+        speeds.append(np.linalg.norm(obs[OBS_PELVIS_VELOCITY]))
+    assert max(speeds) <= MAX_WALKING_SPEED * (1 + 1e-6)
+    assert speeds[-1] > 0.98 * MAX_WALKING_SPEED
+    env.close()
+
+
+def test_set_human_velocity_needs_the_velocity_human():
+    env = make_env(human="none")
+    with pytest.raises(ValueError, match="human='velocity'"):
+        env.set_human_velocity((1.0, 0.0))
+    env.close()
+
+
+# ---------------------------------------------------------------- bad input and lifecycle
+@pytest.fixture(scope="module")
+def small_env():
+    env = make_env(human="none", policy_hz=FAST_POLICY_HZ)
+    yield env
+    env.close()
+
+
+@pytest.mark.parametrize("shape", [(24,), (26,), (1, 25), (5, 5), ()])
+def test_wrong_action_shape_names_the_expected_shape(small_env, shape):
+    small_env.reset(seed=0)
+    with pytest.raises(ValueError, match=re.escape(f"shape ({N_ACTION},), got {shape}")):
+        small_env.step(np.zeros(shape, dtype=np.float32))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_actions_raise(small_env, bad):
+    small_env.reset(seed=0)
+    action = np.zeros(N_ACTION, dtype=np.float32)
+    action[7] = bad
+    with pytest.raises(ValueError, match="NaN or inf"):
+        small_env.step(action)
+
+
+def test_out_of_range_actions_are_clipped_to_the_box(small_env):
+    wild = np.linspace(-7.0, 7.0, N_ACTION).astype(np.float32)
+    wild[0] = 3.0
+    c_ddot, delta_u = small_env.action_to_physical(wild)
+    c_clip, du_clip = small_env.action_to_physical(np.clip(wild, -1.0, 1.0))
+    assert c_ddot == c_clip == small_env.core.action_scale.c_ddot_max
+    np.testing.assert_array_equal(delta_u, du_clip)
+    small_env.reset(seed=0)
+    obs_wild, _, _, _, info = small_env.step(wild)
+    assert info["c_ddot"] == small_env.core.action_scale.c_ddot_max  # what was applied
+    small_env.reset(seed=0)
+    obs_clipped, *_ = small_env.step(np.clip(wild, -1.0, 1.0))
+    np.testing.assert_array_equal(obs_wild, obs_clipped)
+
+
+def test_action_scaling_round_trips(small_env):
+    action = np.random.default_rng(0).uniform(-1.0, 1.0, N_ACTION).astype(np.float32)
+    back = small_env.physical_to_action(*small_env.action_to_physical(action))
+    np.testing.assert_allclose(back, action, rtol=1e-6)
+
+
+def test_stepping_before_reset_and_after_the_end_raises():
+    env = make_env(human="none", policy_hz=FAST_POLICY_HZ, max_episode_time=0.05)
+    action = np.zeros(N_ACTION, dtype=np.float32)
+    with pytest.raises(StateError, match="reset"):
+        env.step(action)
+    env.reset(seed=0)
+    truncated = False
+    for _ in range(5):
+        _, _, terminated, truncated, _ = env.step(action)
+    assert truncated and not terminated
+    with pytest.raises(StateError, match="episode has ended"):
+        env.step(action)
+    env.reset(seed=0)
+    env.step(action)  # a reset starts a new episode
+    env.close()
+
+
+def test_close_works_twice_and_a_closed_env_refuses_to_step():
+    env = make_env(human="none")
+    env.reset(seed=0)
+    env.close()
+    env.close()
+    with pytest.raises(StateError):
+        env.step(np.zeros(N_ACTION, dtype=np.float32))
+    with pytest.raises(StateError):
+        env.reset(seed=0)
+
+
+# ---------------------------------------------------------------- resources
+N_RESETS = 1000
+N_WARMUP_RESETS = 100
+MAX_TRACED_GROWTH = 256 * 1024  # bytes over N_RESETS: < 300 B per reset
+MAX_RSS_GROWTH = 8 * 1024 * 1024  # bytes: allocator noise, not a leak per reset
+
+
+def rss_bytes() -> int:
+    statm = Path("/proc/self/statm")
+    if not statm.exists():
+        pytest.skip("needs /proc (Linux) to read the resident set size")
+    return int(statm.read_text().split()[1]) * resource.getpagesize()
+
+
+def test_a_thousand_resets_keep_bodies_and_memory_flat():
+    env = make_env(human_jitter=(1.0, 0.3))
+    for seed in range(N_WARMUP_RESETS):
+        env.reset(seed=seed)
+    bodies, rss = env.core.sim.n_bodies, rss_bytes()
+    tracemalloc.start()
+    traced = tracemalloc.take_snapshot()
+    for seed in range(N_RESETS):
+        env.reset(seed=seed)
+        assert env.core.sim.n_bodies == bodies
+    growth = sum(s.size_diff for s in tracemalloc.take_snapshot().compare_to(traced, "filename"))
+    tracemalloc.stop()
+    rss_growth = rss_bytes() - rss
+    print(f"\n{N_RESETS} resets: {bodies} bodies, traced growth {growth / 1024:.1f} KiB, "
+          f"RSS growth {rss_growth / 1024:.0f} KiB")
+    assert growth < MAX_TRACED_GROWTH
+    assert rss_growth < MAX_RSS_GROWTH
+    env.close()
