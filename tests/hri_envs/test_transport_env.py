@@ -7,6 +7,7 @@ module-scoped fixture; so is a 500-step scripted run of two identically seeded e
 
 from __future__ import annotations
 
+import gc
 import re
 import resource
 import time
@@ -102,7 +103,7 @@ def assert_same(a, b, where: str) -> None:
 def documented_info_keys() -> set[str]:
     """The keys of the Info table of the transport_env module docstring."""
     table = transport_env.__doc__.split("Info (")[1]
-    return set(re.findall(r"^``(\w+)``", table, flags=re.MULTILINE))
+    return set(re.findall(r"^``(\w+)``  ", table, flags=re.MULTILINE))  # the key column
 
 
 # ---------------------------------------------------------------- API conformance
@@ -467,8 +468,10 @@ def test_close_works_twice_and_a_closed_env_refuses_to_step():
 
 # ---------------------------------------------------------------- resources
 N_RESETS = 1000
-N_WARMUP_RESETS = 100
-MAX_TRACED_GROWTH = 256 * 1024  # bytes over N_RESETS: < 300 B per reset
+N_WARMUP_RESETS = 200  # numpy's first allocations level off by then
+# bytes over N_RESETS: under 100 B per reset, less than one leaked ndarray (>= 112 B) per
+# reset; what remains is numpy's warm-up, which levels off (measured ~20-40 KiB)
+MAX_TRACED_GROWTH = 100 * 1024
 MAX_RSS_GROWTH = 8 * 1024 * 1024  # bytes: allocator noise, not a leak per reset
 
 
@@ -481,14 +484,16 @@ def rss_bytes() -> int:
 
 def test_a_thousand_resets_keep_bodies_and_memory_flat():
     env = make_env(human_jitter=(1.0, 0.3))
-    for seed in range(N_WARMUP_RESETS):
+    tracemalloc.start()
+    for seed in range(N_WARMUP_RESETS):  # traced too: blocks first cached under tracing
         env.reset(seed=seed)
     bodies, rss = env.core.sim.n_bodies, rss_bytes()
-    tracemalloc.start()
+    gc.collect()  # count only what is still referenced, not cycles awaiting collection
     traced = tracemalloc.take_snapshot()
     for seed in range(N_RESETS):
         env.reset(seed=seed)
         assert env.core.sim.n_bodies == bodies
+    gc.collect()
     growth = sum(s.size_diff for s in tracemalloc.take_snapshot().compare_to(traced, "filename"))
     tracemalloc.stop()
     rss_growth = rss_bytes() - rss

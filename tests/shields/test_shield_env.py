@@ -12,12 +12,14 @@
 
 Unshielded control runs stop at their first violation or limit breach. Every
 run is made once per module (``episodes`` caches them) and read by several
-tests. The fast tier (seed 0, episodes around the encounter) runs in about
-three minutes on one core; ``-m slow`` adds seeds 1-3 and the full default run.
+tests; ``pytest -s`` prints them all. The fast tier (seed 0, episodes of 12-18 s
+around the encounter) takes about 3.5 minutes on a loaded 2-core machine;
+``-m slow`` adds seeds 1-3 (about 10 minutes) and the full default run (~64 s
+simulated, 30-65 s wall per policy).
 
 Known failure (xfail, strict): with the default gamma_F = 1, a human charging
-the moving load at 1.6 m/s gets robot-caused violations; gamma_F = 0.5 avoids
-them (``test_lower_gamma_F_brakes_in_time_for_a_charging_human``).
+the moving load at 1.6 m/s gets robot-caused violations (28-52 ticks per run);
+gamma_F = 0.5 avoids them (``test_lower_gamma_F_brakes_in_time_for_a_charging_human``).
 """
 
 from __future__ import annotations
@@ -37,12 +39,13 @@ from shield_scenarios import (
 )
 
 from agents.policies import PaperController
+from hri_envs.core import SafetySpec
 from shields.cbf import CBFParams
 from shields.qp import QpsolversSolve, ShieldQP
 
 FAST_SEEDS = (0,)
 SLOW_SEEDS = (1, 2, 3)
-FIELD_MIN = 33.0                       # the env's default F-bar_min
+FIELD_MIN = SafetySpec().field_min     # the env's default F-bar_min (33)
 #: Item 5: the measured minimum of F - F_min stays above -0.5 % of F_min.
 DISCRETE_TIME_RTOL = 0.005
 #: Item 2: until the human starts walking (t = 8 s) it is > 8 m from the robots,
