@@ -1,4 +1,4 @@
-"""The ``hri`` command line: ``hri reproduce``, ``hri compare``, ``hri render``.
+"""The ``hri`` command line: ``reproduce``, ``compare``, ``render``, ``train``, ``train-human``.
 
 Everything is written under ``--out``. Bad input (an unknown policy, a missing
 model file, ``--episodes 0``, an unwritable ``--out``) gets a one-line message
@@ -29,31 +29,29 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 # ---------------------------------------------------------------------- argument types
-def positive_int(text: str) -> int:
+def _number(text: str, cast: Callable[[str], float], what: str) -> float:
     try:
-        value = int(text)
+        return cast(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+
+
+def positive_int(text: str) -> int:
+    value = int(_number(text, int, "a whole number"))
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
     return value
 
 
 def seed_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    value = int(_number(text, int, "a whole number"))
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
     return value
 
 
 def positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    value = _number(text, float, "seconds")
     if not value > 0 or value == float("inf"):
         raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
     return value
@@ -130,9 +128,51 @@ def cmd_render(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from agents.errors import InputError
+    from agents.output import prepare_out_dir
+
+    out = prepare_out_dir(args.out)
+    _load_simulator_quietly()
+    from agents.train import train
+
+    try:
+        result = train(
+            algo=args.algo, shield=args.shield == "on", timesteps=args.timesteps,
+            seed=args.seed, n_envs=args.n_envs, out_dir=out, progress_bar=not args.no_progress,
+        )
+    except ValueError as exc:  # the library's one-line checks of its arguments
+        raise InputError(str(exc)) from None
+    print(f"{args.algo.upper()} shield={args.shield}: {result.timesteps} steps in "
+          f"{result.wall_time_s:.0f} s, {result.episodes} episodes, recent return "
+          f"{result.recent_return:.2f}, violation ticks {result.violation_ticks} "
+          f"(robot-caused {result.robot_caused_violation_ticks})")
+    _print_files({"model": result.model_path, "safety": result.safety_csv_path})
+    return EXIT_OK
+
+
+def cmd_train_human(args: argparse.Namespace) -> int:
+    from agents.errors import InputError
+    from agents.output import prepare_out_dir
+
+    out = prepare_out_dir(args.out)
+    _load_simulator_quietly()
+    from agents.train_human import train_human
+
+    try:
+        result = train_human(args.steps, out, seed=args.seed, shield=args.shield == "on",
+                             progress_bar=not args.no_progress)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    print(f"trained the adversarial human for {args.steps} steps against the "
+          f"{'shielded' if args.shield == 'on' else 'unshielded'} PaperController robots")
+    _print_files({"model": result.model_path})
+    return EXIT_OK
+
+
 # ---------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
-    """The ``hri`` parser with its three subcommands."""
+    """The ``hri`` parser with its subcommands."""
     from agents.render import DEFAULT_DURATION_S
 
     common = OneLineParser(add_help=False)
@@ -186,6 +226,31 @@ def build_parser() -> argparse.ArgumentParser:
                      metavar="SECONDS",
                      help=f"simulated seconds to film (default: {DEFAULT_DURATION_S:g})")
     ren.set_defaults(handler=cmd_render)
+
+    tra = sub.add_parser(
+        "train", parents=[common], help="train a PPO/SAC agent behind the shield",
+        description="Train a stable-baselines3 agent on CooperativeTransport-v0 with the "
+        "shield inside every env (or without it); write the model, checkpoints, logs and "
+        "training_safety.csv to --out.",
+    )
+    tra.add_argument("--algo", choices=("ppo", "sac"), default="ppo", help="(default: ppo)")
+    tra.add_argument("--timesteps", type=positive_int, required=True, metavar="N",
+                     help="environment steps to train for")
+    tra.add_argument("--shield", choices=("on", "off"), default="on", help="(default: on)")
+    tra.add_argument("--n-envs", type=positive_int, default=1, metavar="K",
+                     help="parallel envs (SubprocVecEnv when > 1) (default: 1)")
+    tra.set_defaults(handler=cmd_train)
+
+    hum = sub.add_parser(
+        "train-human", parents=[common], help="train an adversarial human (PPO)",
+        description="Train the human agent of the PettingZoo env with PPO to lower the "
+        "safety margin against the PaperController robots; write human_model.zip to --out.",
+    )
+    hum.add_argument("--steps", type=positive_int, required=True, metavar="N",
+                     help="environment steps to train for")
+    hum.add_argument("--shield", choices=("on", "off"), default="on",
+                     help="shield the robots (default: on)")
+    hum.set_defaults(handler=cmd_train_human)
     return parser
 
 

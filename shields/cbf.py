@@ -59,12 +59,12 @@ class CBFParams:
       at no more than 10 % of the remaining margin per step).
     - ``k0 = 25``, ``k1 = 10``: (33) critically damped, double root
       lambda = 5 1/s, lambda dt = 0.05 <= POSITION_STEP_LIMIT.
-    - ``gamma_F = 1`` 1/s: the robots must start braking while the human is
+    - ``gamma_F = 0.5`` 1/s: the robots must start braking while the human is
       still far enough for their torque-limited deceleration (about 0.5 m/s^2
-      on the bases) to act; with a walking human lowering F-bar at ~40 /s,
-      gamma_F = 5 brakes too late and the safety row becomes infeasible
-      (measured on the default scenario: F-bar down to 26.7 with gamma_F = 5,
-      never below 33 with gamma_F = 1). gamma_F dt = 0.01 also keeps the
+      on the bases) to act. Measured (tests/shields/test_shield_env.py): a human
+      charging the moving load at 1.6 m/s gets 45-52 robot-caused violation
+      ticks with gamma_F = 1 and none with 0.5; gamma_F = 5 lets F-bar fall to
+      26.7 on the default scenario. gamma_F dt = 0.005 also keeps the
       discrete-time margin.
     - ``torque_margin = 0.02``: the torque rows use 98 % of tau_max, a reserve
       for the change of h(q, qd) during one held control period.
@@ -94,8 +94,10 @@ class CBFParams:
             with the human frozen: a human who raises F-bar cannot license the
             robots to lower it, so a violation is never robot-caused when the QP
             is feasible. Only near the bound, because it costs a second field
-            evaluation; 2.0 is about four control ticks of the fastest F-bar
-            drop seen (~50 /s). 0 disables it.
+            evaluation. 5.0 (ten control ticks of the fastest F-bar drop seen,
+            ~50 /s) was measured to keep a human running inside the formation
+            from licensing robot-caused violations with gamma_F = 0.5 (2.0 let 6
+            ticks through). 0 disables it.
         solver: qpsolvers backend name.
         residual_tol: accepted violation of a hard row, as a distance in the
             decision space (normalised rows).
@@ -104,7 +106,7 @@ class CBFParams:
         active_tol: distance below which a row is reported active.
     """
 
-    gamma_F: float = 1.0
+    gamma_F: float = 0.5
     gamma_c: float = 10.0
     k0: float = 25.0
     k1: float = 10.0
@@ -115,7 +117,7 @@ class CBFParams:
     slack_regularization: float = 1.0
     torque_rows: TorqueRows = "exact"
     torque_margin: float = 0.02
-    robot_share_band: float = 2.0
+    robot_share_band: float = 5.0
     solver: str = "piqp"
     residual_tol: float = 1e-8
     slack_tol: float = 1e-7

@@ -25,12 +25,13 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from shields.cbf import CBFParams
-from shields.filter import SafetyFilter, ShieldReport
+from shields.filter import ShieldReport
 from shields.qp import SolveFn
 from shields.state import ShieldState
 from shields.wrappers import (
     check_shieldable,
     filter_control_tick,
+    make_filter,
     step_shield_info,
     summarize_reports,
 )
@@ -67,10 +68,7 @@ class ParallelCBFShield(BaseParallelWrapper):
     ) -> None:
         check_shieldable(env.unwrapped)
         super().__init__(env)
-        if params is not None and overrides:
-            raise TypeError("give either params or keyword overrides, not both")
-        self.params = params if params is not None else CBFParams(**overrides)
-        self.filter = SafetyFilter(self.params, solve=solve)
+        self.params, self.filter = make_filter(params, solve, overrides)
         self.tick_reports: list[ShieldReport] = []
         env.unwrapped.set_control_filter(self._on_control_tick)
 

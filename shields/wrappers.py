@@ -39,6 +39,16 @@ def check_shieldable(env: Any) -> None:
         )
 
 
+def make_filter(
+    params: CBFParams | None, solve: SolveFn | None, overrides: dict[str, Any]
+) -> tuple[CBFParams, SafetyFilter]:
+    """The wrappers' filter from ``params`` or keyword overrides of CBFParams (not both)."""
+    if params is not None and overrides:
+        raise TypeError("give either params or keyword overrides, not both")
+    params = params if params is not None else CBFParams(**overrides)
+    return params, SafetyFilter(params, solve=solve)
+
+
 def summarize_reports(reports: Sequence[ShieldReport]) -> dict[str, Any]:
     """One step's ``info["shield"]`` from the reports of its control ticks.
 
@@ -121,10 +131,7 @@ class CBFShield(gym.Wrapper):
     ) -> None:
         check_shieldable(env.unwrapped)
         super().__init__(env)
-        if params is not None and overrides:
-            raise TypeError("give either params or keyword overrides, not both")
-        self.params = params if params is not None else CBFParams(**overrides)
-        self.filter = SafetyFilter(self.params, solve=solve)
+        self.params, self.filter = make_filter(params, solve, overrides)
         self.tick_reports: list[ShieldReport] = []
         env.unwrapped.set_control_filter(self._on_control_tick)
 

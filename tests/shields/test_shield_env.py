@@ -17,9 +17,9 @@ around the encounter) takes about 3.5 minutes on a loaded 2-core machine;
 ``-m slow`` adds seeds 1-3 (about 10 minutes) and the full default run (~64 s
 simulated, 30-65 s wall per policy).
 
-Known failure (xfail, strict): with the default gamma_F = 1, a human charging
-the moving load at 1.6 m/s gets robot-caused violations (28-52 ticks per run);
-gamma_F = 0.5 avoids them (``test_lower_gamma_F_brakes_in_time_for_a_charging_human``).
+The default gamma_F = 0.5 was chosen on these runs: with gamma_F = 1 a human
+charging the moving load at 1.6 m/s got 28-52 robot-caused violation ticks per run
+(``test_a_higher_gamma_F_brakes_too_late_for_a_charging_human``).
 """
 
 from __future__ import annotations
@@ -59,23 +59,11 @@ ROW_TOL = CBFParams().residual_tol
 POLICY_ROW_BREACH = 1.0
 #: The full default run: the plan takes 63 s; the shield slows it a little.
 FULL_DEFAULT_DURATION = 80.0
-#: The remedy measured for the charging human (see KNOWN_LATE_BRAKING).
-REMEDY_GAMMA_F = 0.5
-
-#: (scenario, policy) cells that fail with the default gains: measured, seed 0,
-#: robot-caused ticks 52 (paper) and 50 (adversarial); unshielded paper: 5 before
-#: its first violation. The QP reaches the largest dF/dt the torque rows allow on
-#: every relaxed tick (checked against an LP): the bases brake at their torque
-#: limit, but gamma_F = 1 starts braking only when F - F_min ~ 60 with the human
-#: 2.5 m away, too late to stop from ~0.9 m/s. gamma_F = 0.5 brakes early enough.
-KNOWN_LATE_BRAKING = {("charges_load", "paper"), ("charges_load", "adversarial")}
-LATE_BRAKING_REASON = (
-    "gamma_F = 1 brakes too late for a human charging the moving load at 1.6 m/s "
-    "(torque-limited bases); gamma_F = 0.5 gives 0 robot-caused ticks"
-)
+#: The gain measured to brake too late for the charging human (see shields/cbf.py).
+LATE_GAMMA_F = 1.0
 
 
-def _cells(*, known_failures: bool = False) -> list:
+def _cells() -> list:
     """(scenario, policy, seed) params: FAST_SEEDS, then SLOW_SEEDS marked slow."""
     cells = []
     for seeds, slow in ((FAST_SEEDS, False), (SLOW_SEEDS, True)):
@@ -83,8 +71,6 @@ def _cells(*, known_failures: bool = False) -> list:
             for policy in POLICIES:
                 for seed in seeds:
                     marks = [pytest.mark.slow] if slow else []
-                    if known_failures and (scenario, policy) in KNOWN_LATE_BRAKING:
-                        marks.append(pytest.mark.xfail(strict=True, reason=LATE_BRAKING_REASON))
                     cells.append(pytest.param(scenario, policy, seed, marks=marks,
                                               id=f"{scenario}-{policy}-seed{seed}"))
     return cells
@@ -128,7 +114,7 @@ def assert_within_limits(ep) -> None:
 
 
 # --------------------------------------------------------------------------- 1. the matrix
-@pytest.mark.parametrize(("scenario", "policy", "seed"), _cells(known_failures=True))
+@pytest.mark.parametrize(("scenario", "policy", "seed"), CELLS)
 def test_shield_prevents_robot_caused_violations(episodes, scenario, policy, seed):
     ep = episodes(scenario, policy, seed, shielded=True)
     assert ep.robot_caused_ticks == 0, ep.summary()
@@ -146,12 +132,12 @@ def test_without_the_shield_the_same_run_fails(episodes, scenario, policy, seed)
     assert ep.violation_ticks > 0 or ep.limit_breach, ep.summary()
 
 
-def test_lower_gamma_F_brakes_in_time_for_a_charging_human():
-    """The remedy for KNOWN_LATE_BRAKING, measured: braking starts earlier."""
+def test_a_higher_gamma_F_brakes_too_late_for_a_charging_human():
+    """Why the default gamma_F is 0.5: with 1.0 the torque-limited bases start braking
+    too late for a human charging the moving load (the QP is then infeasible)."""
     ep = run_episode(charges_load(0), "paper", 0, shielded=True,
-                     params=CBFParams(gamma_F=REMEDY_GAMMA_F))
-    assert ep.robot_caused_ticks == 0, ep.summary()
-    assert_within_limits(ep)
+                     params=CBFParams(gamma_F=LATE_GAMMA_F))
+    assert ep.robot_caused_ticks > 0, ep.summary()
 
 
 # --------------------------------------------------------------------------- 2. no change
@@ -173,7 +159,8 @@ FAILURE_REASONS = {
 }
 #: The infeasible point breaks one hard row by this much (> residual_tol = 1e-8).
 INFEASIBLE_BY = 1e-6
-WARMUP_STEPS = 70      # 7 s: the load moves at ~0.6 m/s when the first failure starts
+WARMUP_STEPS = 45      # 4.5 s: the load moves (from 3 s); the last mode ends by 10 s, before
+#                        the shield starts braking for the human (~10.5 s with gamma_F = 0.5)
 FAIL_STEPS = 5         # 0.5 s of failing solves per mode
 RECOVER_STEPS = 10     # 1 s of working solves between modes (c_dot back to ~0.98)
 MOVING_C_DOT = 0.9     # each failure starts with the plan at >= 90 % of its speed
