@@ -63,7 +63,7 @@ def _load_simulator_quietly() -> None:
     from agents.rollout import quiet_native_output
 
     with quiet_native_output():
-        import pybullet  # noqa: F401
+        import hri_envs.sim  # noqa: F401  (the one module that imports pybullet)
 
 
 def _print_files(files: dict[str, Path]) -> None:
