@@ -98,6 +98,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from agents.compare import CompareConfig, compare
     from agents.policy_loading import resolve_policy
 
+    if args.human is not None:
+        return _compare_against_human(args, out, resolve_policy(args.policy))
+
     config = CompareConfig(
         policy=resolve_policy(args.policy), episodes=args.episodes, seed=args.seed, out=out,
         duration_s=args.duration, terminate_on_contact=args.terminate_on_contact,
@@ -110,6 +113,34 @@ def cmd_compare(args: argparse.Namespace) -> int:
     )
     print(result.table())
     _print_files(result.files)
+    return EXIT_OK
+
+
+def _compare_against_human(args: argparse.Namespace, out: Path, policy) -> int:
+    """``compare --human PATH``: the robot policy against a learned human and the scripted
+    one, shielded and unshielded (PettingZoo env, agents.train_human)."""
+    import json
+
+    from agents.train_human import evaluate_against_human, load_human
+
+    load_human(args.human)  # a missing or unloadable model fails here, in one line
+    rows = {}
+    for human in (args.human, None):
+        for shield in (True, False):
+            ev = evaluate_against_human(
+                human, policy.factory(args.seed), shield=shield, episodes=args.episodes,
+                seed=args.seed,
+            )
+            rows[f"{'learned' if human else 'scripted'}/{'shield' if shield else 'none'}"] = ev
+    header = f"{'human / shield':<18}{'min F':>8}{'mean F':>9}{'viol':>7}{'robot':>7}{'min d':>8}"
+    print(f"policy {policy.label!r} against {args.human} ({args.episodes} episodes):\n")
+    print(header)
+    for name, ev in rows.items():
+        print(f"{name:<18}{ev.field_min:8.2f}{ev.field_mean:9.2f}{ev.violation_ticks:7d}"
+              f"{ev.robot_caused_violation_ticks:7d}{ev.min_distance:8.2f}")
+    path = out / "human_compare.json"
+    path.write_text(json.dumps({k: v.to_dict() for k, v in rows.items()}, indent=2))
+    _print_files({"summary": path})
     return EXIT_OK
 
 
@@ -213,6 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--duration", type=positive_seconds, metavar="SECONDS",
                       help="truncate every episode after this many simulated seconds "
                       "(default: 150)")
+    cmp_.add_argument("--human", metavar="PATH",
+                      help="a learned human (hri train-human): evaluate the policy against "
+                      "it and the scripted human, shielded and unshielded")
     cmp_.add_argument("--terminate-on-contact", action="store_true",
                       help="end an episode when the human touches a robot")
     cmp_.set_defaults(handler=cmd_compare)

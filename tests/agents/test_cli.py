@@ -199,8 +199,24 @@ def test_render_writes_a_small_gif(tmp_path):
     assert str(gif) in stdout
 
 
+def test_compare_against_a_learned_human(tmp_path):
+    """``compare --human``: the policy against a (tiny) learned human and the scripted one."""
+    pytest.importorskip("stable_baselines3")
+    from agents.train_human import train_human
+
+    model = train_human(64, tmp_path / "human", ppo_kwargs={"n_steps": 64, "batch_size": 32})
+    code, stdout, stderr = run_cli(["compare", "--human", str(model.model_path), "--episodes",
+                                    "1", "--out", str(tmp_path / "out"), "--no-progress"])
+    assert code == 0, stderr
+    summary = json.loads((tmp_path / "out" / "human_compare.json").read_text())
+    assert set(summary) == {"learned/shield", "learned/none", "scripted/shield", "scripted/none"}
+    assert summary["learned/shield"]["robot_caused_violation_ticks"] == 0
+    assert summary["scripted/shield"]["robot_caused_violation_ticks"] == 0
+    assert summary["scripted/none"]["violation_ticks"] > 0   # the control: unshielded violates
+
+
 # ---------------------------------------------------------------------- bad input
-@pytest.mark.parametrize("command", ["reproduce", "compare", "render"])
+@pytest.mark.parametrize("command", ["reproduce", "compare", "render", "train", "train-human"])
 def test_help(command):
     code, stdout, _ = run_cli([command, "--help"])
     assert code == 0
@@ -222,13 +238,20 @@ def _bad_input_cases(tmp: Path) -> dict[str, list[str]]:
         "missing out": ["reproduce"],
         "no command": [],
         "unloadable model": ["compare", "--policy", str(junk_model), "--out", out],
+        "missing human model": ["compare", "--human", str(tmp / "no_human.zip"), "--out", out],
+        "unknown algorithm": ["train", "--algo", "dqn", "--timesteps", "10", "--out", out],
+        "zero timesteps": ["train", "--timesteps", "0", "--out", out],
+        "too many envs": ["train", "--timesteps", "10", "--n-envs", "999", "--out", out],
+        "zero human steps": ["train-human", "--steps", "0", "--out", out],
     }
 
 
 @pytest.mark.parametrize(
     "case",
     ["unknown policy", "missing model", "zero episodes", "negative duration",
-     "unwritable out", "missing out", "no command", "unloadable model"],
+     "unwritable out", "missing out", "no command", "unloadable model",
+     "missing human model", "unknown algorithm", "zero timesteps", "too many envs",
+     "zero human steps"],
 )
 def test_bad_input_is_one_line_and_exit_2(case, tmp_path):
     if case == "unloadable model":
