@@ -14,7 +14,7 @@ One control tick (``tick``):
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -110,8 +110,6 @@ class TickRecord:
     contact: bool
     tracking_error_pos: float
     tracking_error_rot: float
-    filtered: bool = False
-    extras: dict = field(default_factory=dict)
 
 
 class TransportCore:
@@ -224,10 +222,8 @@ class TransportCore:
         """Advance one control period with the (held) policy action in physical units."""
         if not self._ready:
             raise StateError("call reset() before stepping")
-        filtered = False
         if self._filter is not None:
             c_ddot, delta_u = self._filter(self.shield_state(), c_ddot, delta_u)
-            filtered = True
         qdd_ref = self._clik.a + self._clik.b * c_ddot + delta_u
         report = self.sim.run_inner_loop(qdd_ref, self.rates.physics_per_control)
         dt = self.dt
@@ -240,9 +236,7 @@ class TransportCore:
             self._human.step(dt)
         self._refresh(qdd_applied=qdd_ref)
         self.task_complete = self.c >= self.trajectory.duration
-        return self._record(
-            c_ddot, delta_u, qdd_ref, report.qdd_measured, report, filtered=filtered
-        )
+        return self._record(c_ddot, delta_u, qdd_ref, report.qdd_measured, report)
 
     # ------------------------------------------------------------------ state
     def _refresh(self, qdd_applied: np.ndarray) -> None:
@@ -380,7 +374,7 @@ class TransportCore:
     def tracking_error(self) -> np.ndarray:
         return self._clik.error
 
-    def _record(self, c_ddot, delta_u, qdd_ref, qdd_measured, report, filtered=False):
+    def _record(self, c_ddot, delta_u, qdd_ref, qdd_measured, report):
         violation = self._is_violation(self.field_value)
         err = self._clik.error.reshape(self.n_robots, 6)
         return TickRecord(
@@ -397,7 +391,6 @@ class TransportCore:
             contact=bool(self.min_distance <= 0.0),
             tracking_error_pos=float(np.abs(err[:, :3]).max()),
             tracking_error_rot=float(np.abs(err[:, 3:]).max()),
-            filtered=filtered,
         )
 
 
