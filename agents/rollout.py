@@ -15,7 +15,7 @@ import math
 import os
 import sys
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Protocol
 
 import gymnasium as gym
@@ -250,16 +250,6 @@ class EpisodeMeter:
             self.status_counts[status] = self.status_counts.get(status, 0) + n
 
     def result(self) -> EpisodeMetrics:
-        return EpisodeMetrics(
-            episode_return=self.episode_return,
-            completion_time_s=self.completion_time_s,
-            sim_time_s=self.sim_time_s,
-            violation_ticks=self.violation_ticks,
-            robot_caused_violation_ticks=self.robot_caused_violation_ticks,
-            min_field_margin=self.min_field_margin,
-            min_distance_m=self.min_distance_m,
-            time_c_dot_below_1_s=self.time_c_dot_below_1_s,
-            torque_saturations=self.torque_saturations,
-            status_counts=dict(self.status_counts),
-            shielded=self.shielded,
-        )
+        values = {f.name: getattr(self, f.name) for f in fields(EpisodeMetrics)}
+        values["status_counts"] = dict(self.status_counts)
+        return EpisodeMetrics(**values)
