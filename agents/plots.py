@@ -19,6 +19,8 @@ import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
+from agents.windows import time_windows  # noqa: E402
+
 DPI = 130
 WIDTH_IN = 8.0
 FONT_SIZE = 10
@@ -30,7 +32,7 @@ VIOLATION_COLOR = "tab:red"
 SLOWDOWN_COLOR = "0.88"
 ROBOT_COLORS = ("tab:blue", "tab:green", "tab:purple")
 # F-bar grows without bound as the human walks away; show up to this multiple of F-bar_min.
-FIELD_YMAX_FACTOR = 5.0
+FIELD_YMAX_FACTOR = 3.0
 C_DOT_SLOW = 1.0 - 1e-3  # shade where the shield slows the task (agents.rollout.C_DOT_SLOW_TOL)
 BASE_JOINTS = ("base_x", "base_y")
 WINDOW_PAD_S = 1.0  # look for an encounter's minimum this far around the slow-down
@@ -74,10 +76,8 @@ def _shade_slowdowns(ax: Axes, t: np.ndarray, c_dot: np.ndarray, label: str | No
 
 
 def slowdown_windows(t: np.ndarray, c_dot: np.ndarray) -> list[tuple[float, float]]:
-    """(start, end) times of each stretch with c_dot < 1."""
-    slow = np.concatenate([[False], c_dot < C_DOT_SLOW, [False]]).astype(int)
-    edges = np.flatnonzero(np.diff(slow))
-    return [(float(t[a]), float(t[b - 1])) for a, b in zip(edges[::2], edges[1::2])]
+    """(start, end) times of each stretch with c_dot < 1 (close stretches merged)."""
+    return time_windows(t, c_dot < C_DOT_SLOW)
 
 
 def _annotate_minimum(

@@ -11,11 +11,12 @@ from agents.progress import Progress
 from agents.rollout import EnvConfig, make_env, rollout
 
 FRAME_PERIOD_S = 0.2  # one frame every 0.2 simulated seconds, played in real time
-DEFAULT_DURATION_S = 20.0  # covers the first human encounter (t ~ 12-13 s)
+DEFAULT_DURATION_S = 20.0  # covers the first human encounter (t ~ 9-18 s)
 FRAME_WIDTH, FRAME_HEIGHT = 400, 300
-# Looking along +y from above the cell's centre: x to the right, all stations in view.
-CAMERA_TARGET = (0.0, 0.0, 0.0)
-CAMERA_DISTANCE = 14.5
+# Looking along +y from above the cell: x to the right, the stations and the human's start
+# in view.
+CAMERA_TARGET = (0.0, 1.5, 0.0)
+CAMERA_DISTANCE = 16.5
 CAMERA_YAW = 0.0
 CAMERA_PITCH = -65.0
 GIF_NAME = "reproduction.gif"

@@ -44,6 +44,7 @@ from agents.rollout import (
     rollout,
 )
 from agents.tables import fmt, format_table
+from agents.windows import time_windows
 
 CONTROL_HZ = 100.0  # the env's default control rate; the policy runs at it here
 SCENARIO_TIME_CAP_S = 150.0  # the env's default truncation: the "until complete" safety net
@@ -57,6 +58,8 @@ ACCEL_TOL_FRACTION = 5e-3
 # "At its bound": the implied torque is at least this fraction of tau_max (the shield
 # itself stops at 1 - torque_margin = 98 %).
 AT_BOUND_FRACTION = 0.95
+# F-bar "sits at" F-bar_min while F-bar - F-bar_min < this fraction of F-bar_min.
+AT_FIELD_MIN_FRACTION = 0.05
 RUN_NAMES: tuple[str, ...] = ("shielded", "unshielded")
 SECONDS_PER_MS = 1e-3
 P99 = 99.0
@@ -178,8 +181,22 @@ class RunResult:
         """One numeric column of the tick rows."""
         return np.array([row[name] for row in self.rows], dtype=float)
 
+    def slowdown_windows(self) -> list[tuple[float, float]]:
+        """(start, end) of the stretches with c_dot < 1."""
+        return time_windows(self.column("t"), self.column("c_dot") < 1.0 - C_DOT_SLOW_TOL)
+
+    def at_field_min(self) -> np.ndarray:
+        """Per tick: F-bar within AT_FIELD_MIN_FRACTION of F-bar_min (below it included)."""
+        f, f_min = self.column("safety_field"), self.column("safety_field_min")
+        return f - f_min < AT_FIELD_MIN_FRACTION * f_min
+
+    def at_field_min_windows(self) -> list[tuple[float, float]]:
+        """(start, end) of the stretches where F-bar sits at F-bar_min."""
+        return time_windows(self.column("t"), self.at_field_min())
+
     def summary(self) -> dict[str, Any]:
         m = self.metrics
+        dt = float(np.diff(self.column("t")[:2])[0]) if len(self.rows) > 1 else 0.0
         return {
             "task_completion_time_s": m.completion_time_s,
             "sim_time_s": m.sim_time_s,
@@ -189,6 +206,9 @@ class RunResult:
             "robot_caused_violation_ticks": m.robot_caused_violation_ticks,
             "min_distance_m": m.min_distance_m,
             "time_c_dot_below_1_s": m.time_c_dot_below_1_s,
+            "slowdown_windows_s": self.slowdown_windows(),
+            "time_at_field_min_s": float(self.at_field_min().sum() * dt),
+            "at_field_min_windows_s": self.at_field_min_windows(),
             "accel_bound_violations": self.accel.violations,
             "accel_bound_base_violations": self.accel.base_violations,
             "accel_bound_max_excess_fraction": self.accel.max_excess_fraction,
@@ -301,6 +321,7 @@ def summary_dict(config: ReproduceConfig, runs: tuple[RunResult, ...]) -> dict[s
     settings.update(
         policy="paper", policy_hz=CONTROL_HZ, control_hz=CONTROL_HZ,
         human="scripted", terminate_on_contact=False,
+        field_min=float(runs[0].column("safety_field_min")[0]) if runs[0].rows else None,
     )
     return {
         "settings": settings,
@@ -308,9 +329,14 @@ def summary_dict(config: ReproduceConfig, runs: tuple[RunResult, ...]) -> dict[s
             "accel_bound_fraction_of_half_width": ACCEL_TOL_FRACTION,
             "at_bound_fraction_of_tau_max": AT_BOUND_FRACTION,
             "c_dot_slow_below": 1.0 - C_DOT_SLOW_TOL,
+            "at_field_min_fraction": AT_FIELD_MIN_FRACTION,
         },
         **{run.name: run.summary() for run in runs},
     }
+
+
+def _windows_text(windows: list[tuple[float, float]]) -> str:
+    return " ".join(f"{a:.1f}-{b:.1f}" for a, b in windows) or "-"
 
 
 def _status_text(counts: dict[str, int]) -> str:
@@ -327,6 +353,9 @@ def summary_table(runs: tuple[RunResult, ...]) -> str:
         ("robot-caused violation ticks", lambda r: fmt(r.metrics.robot_caused_violation_ticks)),
         ("min human-robot distance (m)", lambda r: fmt(r.metrics.min_distance_m, 3)),
         ("time with c_dot < 1 (s)", lambda r: fmt(r.metrics.time_c_dot_below_1_s, 2)),
+        ("  windows (s)", lambda r: _windows_text(r.slowdown_windows())),
+        (f"F-bar <= (1 + {AT_FIELD_MIN_FRACTION:g}) F-bar_min (s)",
+         lambda r: _windows_text(r.at_field_min_windows())),
         ("accel-bound violations", lambda r: fmt(r.accel.violations)),
         ("ticks with a base joint at bound", lambda r: fmt(r.accel.base_at_bound_ticks)),
         ("torque-clipped joint-steps", lambda r: fmt(r.metrics.torque_saturations)),

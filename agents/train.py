@@ -60,6 +60,14 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
 from agents.errors import InputError
+from agents.residual import (
+    BASE_POLICIES,
+    ResidualAction,
+    make_base_policy,
+    read_residual_base,
+    residual_sum,
+    write_residual_file,
+)
 from agents.training_safety import DEFAULT_LOG_FREQ, SAFETY_CSV, SafetyCallback
 
 DEFAULT_ENV_ID = "hri_envs/CooperativeTransport-v0"
@@ -70,11 +78,10 @@ DEFAULT_EVAL_EPISODES = 3
 MONITOR_INFO_KEYS = ("task_progress",)  # copied into the Monitor csv at each episode end
 
 # Short episodes at the default rates: 20 s of simulated time, 200 policy steps.
-# The human of the default schedule crosses the first transport's path at
-# t ~ 12-13 s, so every episode contains the encounter the shield exists for.
+# The first transport passes the human of the default schedule at BS1 at
+# t ~ 9-18 s, so every episode contains the encounter the shield exists for.
 # The episode goes on through a contact (penalised every step by the env's contact
-# term): with the default termination, the contact at t ~ 12.2 s ends an episode
-# before the field drops below F_min (t ~ 12.4 s), so no violation would ever be seen.
+# term), so a policy that touches the human still meets the rest of the episode.
 TRAIN_ENV_KWARGS: dict[str, Any] = {
     "max_episode_time": 20.0, "policy_hz": 10.0, "terminate_on_contact": False,
 }
@@ -177,6 +184,9 @@ class EnvFactory:
         shield_kwargs: keyword overrides of :class:`shields.cbf.CBFParams`.
         monitor_path: the Monitor csv prefix, or None for no file.
         monitor_keys: ``info`` keys the Monitor copies at each episode end.
+        residual: a base policy name (``"paper"``): the agent's action is added to
+            that policy's (:class:`agents.residual.ResidualAction`, outside the
+            shield, so the shield filters the sum); None: the agent's action as is.
     """
 
     env_id: str = DEFAULT_ENV_ID
@@ -185,6 +195,7 @@ class EnvFactory:
     shield_kwargs: dict[str, Any] = field(default_factory=dict)
     monitor_path: str | None = None
     monitor_keys: tuple[str, ...] = MONITOR_INFO_KEYS
+    residual: str | None = None
 
     def __call__(self) -> gym.Env:
         import hri_envs  # noqa: F401  (registers the ids in a fresh subprocess)
@@ -193,6 +204,8 @@ class EnvFactory:
         env = gym.make(self.env_id, **self.env_kwargs)
         if self.shield:
             env = CBFShield(env, **self.shield_kwargs)
+        if self.residual is not None:
+            env = ResidualAction(env, self.residual)
         return Monitor(env, filename=self.monitor_path, info_keywords=self.monitor_keys)
 
 
@@ -318,11 +331,12 @@ class TqdmProgressCallback(BaseCallback):
 def start_at_nominal(model: BaseAlgorithm) -> None:
     """Zero the actor's output layer: the initial mean action is 0 exactly.
 
-    In ``CooperativeTransport-v0`` the zero action holds c_dot at its initial 1 and
-    adds no delta_u: the nominal plan, the paper's controller on an undisturbed
-    run. Exploration then starts around it instead of around a random bias (the
-    default init gives a mean c_ddot of a few tenths of a s/s^2, a drift of c_dot
-    by several units over an episode).
+    With a residual agent (the default) the zero action is the base policy, the
+    paper's controller; without, in ``CooperativeTransport-v0`` it holds c_dot at
+    its initial 1 and adds no delta_u: the nominal plan. Exploration then starts
+    around it instead of around a random bias (the default init gives a mean
+    c_ddot of a few tenths of a s/s^2, a drift of c_dot by several units over an
+    episode).
     """
     policy = model.policy
     head = policy.action_net if hasattr(policy, "action_net") else policy.actor.mu
@@ -383,6 +397,7 @@ def train(
     env_kwargs: Mapping[str, Any] | None = None,
     shield_kwargs: Mapping[str, Any] | None = None,
     algo_kwargs: Mapping[str, Any] | None = None,
+    residual: str | None = "paper",
     scale_obs: bool = True,
     nominal_init: bool = True,
     normalize_obs: bool = False,
@@ -410,6 +425,9 @@ def train(
         env_kwargs: ``gym.make`` keyword arguments, e.g. :data:`TRAIN_ENV_KWARGS`.
         shield_kwargs: :class:`shields.cbf.CBFParams` overrides.
         algo_kwargs: overrides of :data:`PPO_DEFAULTS` / :data:`SAC_DEFAULTS`.
+        residual: the base policy the agent corrects (``"paper"``, default: the
+            agent starts as the paper's controller, see :mod:`agents.residual`), or
+            None for actions used as they are. Recorded in ``residual.json``.
         scale_obs: put :class:`ScaledObservation` (fixed scales of the transport
             observation, :data:`OBS_SCALE_SLICES`) in the policy; ignored for
             other observation shapes.
@@ -432,9 +450,15 @@ def train(
 
     Raises:
         InputError (ValueError): unknown algorithm or env id, timesteps <= 0,
-            n_envs < 1 or > :func:`max_envs`, negative frequencies.
+            n_envs < 1 or > :func:`max_envs`, negative frequencies, an unknown
+            residual base policy.
     """
     name = check_train_args(algo, timesteps, n_envs, eval_freq, checkpoint_freq, env_id)
+    if residual is not None and residual not in BASE_POLICIES:
+        raise InputError(
+            f"unknown residual base policy {residual!r}; choose one of: "
+            f"{', '.join(BASE_POLICIES)} or None"
+        )
     _check_int("n_eval_episodes", n_eval_episodes, 1)
     out = Path(out_dir)
     try:
@@ -447,7 +471,7 @@ def train(
         torch.set_num_threads(_check_int("torch_threads", torch_threads, 1))
 
     common = {"env_id": env_id, "shield": bool(shield), "env_kwargs": dict(env_kwargs or {}),
-              "shield_kwargs": dict(shield_kwargs or {})}
+              "shield_kwargs": dict(shield_kwargs or {}), "residual": residual}
     eval_env = None
     if eval_freq > 0:
         eval_env = make_vec_env([EnvFactory(**common)], seed + EVAL_SEED_OFFSET)
@@ -488,6 +512,8 @@ def _save(model: BaseAlgorithm, out: Path, name: str, common: dict[str, Any], se
           wall: float) -> TrainResult:
     model_path = out / MODEL_FILE
     model.save(model_path)
+    if common["residual"] is not None:
+        write_residual_file(out, common["residual"])
     vn_path = None
     if normalize:
         vn_path = out / VECNORMALIZE_FILE
@@ -513,24 +539,33 @@ class TrainedPolicy:
     """A saved SB3 model as a policy on raw env observations (SB3's ``predict``).
 
     Applies the saved ``VecNormalize`` observation statistics, if any, before
-    the model; the model itself stays reachable as ``.model``.
+    the model, and adds the base policy's action (on the raw observation) for a
+    residual model; the model itself stays reachable as ``.model``.
     """
 
-    def __init__(self, model: BaseAlgorithm, obs_normalizer: VecNormalize | None = None) -> None:
+    def __init__(self, model: BaseAlgorithm, obs_normalizer: VecNormalize | None = None,
+                 residual_base: str | None = None) -> None:
         self.model = model
         self.obs_normalizer = obs_normalizer
+        self.residual_base = residual_base
+        self._base = None if residual_base is None else make_base_policy(residual_base)
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
-        obs = np.asarray(observation, dtype=np.float32)
+        raw = np.asarray(observation, dtype=np.float32)
+        obs = raw
         if self.obs_normalizer is not None:
-            obs = self.obs_normalizer.normalize_obs(obs).astype(np.float32)
-        return self.model.predict(obs, state, episode_start, deterministic)
+            obs = self.obs_normalizer.normalize_obs(raw).astype(np.float32)
+        action, state = self.model.predict(obs, state, episode_start, deterministic)
+        if self._base is not None:
+            space = self.model.action_space
+            action = residual_sum(self._base.predict(raw)[0], action, space.low, space.high)
+        return action, state
 
 
 def load_policy(model_path: str | os.PathLike[str], algo: str = "ppo",
                 vecnormalize_path: str | os.PathLike[str] | None = None) -> TrainedPolicy:
-    """Load a model saved by :func:`train` (and its normalisation) as a policy.
+    """Load a model saved by :func:`train` (its normalisation, its residual base) as a policy.
 
     Args:
         model_path: ``model.zip`` (or a checkpoint / ``best_model.zip``).
@@ -559,4 +594,8 @@ def load_policy(model_path: str | os.PathLike[str], algo: str = "ppo",
             normalizer = pickle.load(fh)  # VecNormalize without its venv: statistics only
     elif vecnormalize_path:
         raise InputError(f"no VecNormalize file at {str(vn_path)!r}")
-    return TrainedPolicy(model, normalizer)
+    try:
+        base = read_residual_base(path)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    return TrainedPolicy(model, normalizer, residual_base=base)

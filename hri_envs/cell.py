@@ -2,11 +2,14 @@
 
 Picking stations PS1, PS2 and the depositing station DS are where the load's
 centroid rests; BS1 and BS2 are the human's base stations. The layout is
-chosen so that the paper's timeline happens (DESIGN.md section 5): on its way to BS1 the
-human crosses ahead of the formation carrying PS1 -> DS (t ~ 12-17 s), and
-on its way from BS1 to BS2 ahead of the second transport PS2 -> DS
-(t ~ 50-53 s). Unshielded, the field drops to about 29 and 24 there; with the
-robots still it stays above 40 and 34, so stopping is always safe (F.1).
+chosen so that the paper's timeline happens (DESIGN.md section 5): the human
+walks from the north to BS1, beside the path of the first transport
+PS1 -> DS, which passes it at t ~ 10-18 s; at t ~ 40-50 s it crosses the cell
+ahead of the second transport to BS2, beside that transport's path, passed at
+t ~ 50-61 s. Both stations are ~0.5 m from the passing formation's nearest
+link: unshielded, the field drops to ~65 there, below F-bar_min = 68
+(hri_envs.core.CELL_FIELD_MIN); slowed, the robots pass with F-bar at
+F-bar_min and the human is never touched.
 """
 
 from __future__ import annotations
@@ -29,8 +32,8 @@ def _default_stations() -> MappingProxyType:
             "PS1": (-5.0, 3.5),
             "PS2": (-5.0, -3.5),
             "DS": (5.0, 0.0),
-            "BS1": (2.5, 4.4),
-            "BS2": (1.5, -4.2),
+            "BS1": (2.29, 3.76),
+            "BS2": (1.88, -3.90),
         }
     )
 
@@ -48,8 +51,8 @@ class WorkCell:
         human_start: where the human stands at t = 0.
         initial_rest, carry_time, return_time, station_rest: the plan's timing (s).
         human_leave_start, human_arrive_bs1, human_leave_bs1, human_arrive_bs2: the
-            human's default schedule (s): it crosses the first transport's path ahead of
-            the robots on its way to BS1, and the second's on its way to BS2.
+            human's default schedule (s): it reaches BS1 as the first transport
+            approaches, and crosses the cell to BS2 ahead of the second.
     """
 
     stations: MappingProxyType = field(default_factory=_default_stations)
@@ -57,15 +60,15 @@ class WorkCell:
     grasp_radius: float = 0.45
     base_radius: float = 1.6
     robot_bearings_deg: tuple[float, ...] = (90.0, 210.0, 330.0)
-    human_start: tuple[float, float] = (3.0, -2.8)
+    human_start: tuple[float, float] = (1.0, 7.5)
     initial_rest: float = 3.0
     carry_time: float = 17.0
     return_time: float = 17.0
     station_rest: float = 3.0
-    human_leave_start: float = 8.0
-    human_arrive_bs1: float = 17.0
-    human_leave_bs1: float = 46.5
-    human_arrive_bs2: float = 57.0
+    human_leave_start: float = 6.0
+    human_arrive_bs1: float = 11.0
+    human_leave_bs1: float = 40.5
+    human_arrive_bs2: float = 50.0
 
     def __post_init__(self) -> None:
         missing = [n for n in STATION_NAMES if n not in self.stations]

@@ -100,7 +100,7 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from hri_envs.cell import WorkCell
-from hri_envs.core import Rates, SafetySpec, TickRecord, TransportCore
+from hri_envs.core import CELL_FIELD_MIN, Rates, SafetySpec, TickRecord, TransportCore
 from hri_envs.errors import ConfigurationError, StateError
 from hri_envs.human import MAX_WALKING_SPEED, HumanState
 from hri_envs.sim import CameraSpec
@@ -179,7 +179,7 @@ class CooperativeTransportParallelEnv(ParallelEnv):
             first point is the human agent's start. Default: the cell's schedule.
         human_jitter: (time jitter s, position jitter m) of the scripted human,
             drawn at each reset from the seeded generator; None for none.
-        field_min: F-bar_min (paper: 33).
+        field_min: F-bar_min (default: this cell's calibrated 68; the paper's is 33).
         max_cycles: truncate after exactly this many steps.
         terminate_on_contact: end the episode when the human touches a robot.
         cell: the work cell layout.
@@ -206,7 +206,7 @@ class CooperativeTransportParallelEnv(ParallelEnv):
         human_reward: str = "adversarial",
         human_schedule: list[tuple[float, float, float]] | None = None,
         human_jitter: tuple[float, float] | None = None,
-        field_min: float = 33.0,
+        field_min: float = CELL_FIELD_MIN,
         max_cycles: int = DEFAULT_MAX_CYCLES,
         terminate_on_contact: bool = True,
         cell: WorkCell | None = None,

@@ -67,11 +67,24 @@ class Rates:
         return round(self.control_hz / self.policy_hz)
 
 
+# F-bar sums the field over 3 robots x 8 segments, so with the robots still it is about
+# 24 x the mean human-segment distance. The paper's 33 (calibrated to its robots) is
+# reached here only when the human touches a link. The paper lets F-bar_min be chosen
+# for a safety distance (Sec. IV); 68 is the field of this formation passing the
+# human at ~0.5 m from its nearest link (the default scenario, agents/reproduce.py).
+PAPER_FIELD_MIN = 33.0
+CELL_FIELD_MIN = 68.0
+
+
 @dataclass(frozen=True)
 class SafetySpec:
-    """Safety-field parameters (paper, Sec. VI) and the violation tolerance (DESIGN.md 5)."""
+    """Safety-field parameters (paper, Sec. VI) and the violation tolerance (DESIGN.md 5).
 
-    field_min: float = 33.0
+    ``field_min`` is calibrated to this cell (:data:`CELL_FIELD_MIN`), not the paper's
+    :data:`PAPER_FIELD_MIN`: see its comment.
+    """
+
+    field_min: float = CELL_FIELD_MIN
     m_h: float = 0.1
     f_min: float = 0.1
     violation_rtol: float = 1e-6

@@ -80,7 +80,7 @@ import gymnasium as gym
 import numpy as np
 
 from hri_envs.cell import WorkCell
-from hri_envs.core import Rates, SafetySpec, TickRecord, TransportCore
+from hri_envs.core import CELL_FIELD_MIN, Rates, SafetySpec, TickRecord, TransportCore
 from hri_envs.errors import StateError
 from hri_envs.sim import CameraSpec
 from hri_envs.views import (
@@ -128,7 +128,7 @@ class CooperativeTransportEnv(gym.Env):
             paper's (walk to BS1, wait, cross to BS2).
         human_jitter: (time jitter s, position jitter m) applied at each reset
             from ``self.np_random``; None for none.
-        field_min: F-bar_min (paper: 33).
+        field_min: F-bar_min (default: this cell's calibrated 68; the paper's is 33).
         max_episode_time: truncate after this many simulated seconds.
         terminate_on_contact: end the episode when the human touches a robot (the
             human's body never pushes the robots; a touch is measured, not simulated).
@@ -149,7 +149,7 @@ class CooperativeTransportEnv(gym.Env):
         human_schedule: list[tuple[float, float, float]] | None = None,
         human_jitter: tuple[float, float] | None = None,
         human_policy: Callable[[float, np.ndarray], np.ndarray] | None = None,
-        field_min: float = 33.0,
+        field_min: float = CELL_FIELD_MIN,
         max_episode_time: float = 150.0,
         terminate_on_contact: bool = True,
         cell: WorkCell | None = None,

@@ -31,7 +31,7 @@ DEFAULT_OUTPUT = REPO_ROOT / "docs" / "figures" / "cell.png"
 # From behind the robots at PS1 (north-west of the cell) across the cell: the formation
 # around the load in the foreground, the human at its start and every station beyond.
 CELL_CAMERA = CameraSpec(
-    target=(-2.3, 1.4, 0.0), distance=12.5, yaw=205.0, pitch=-40.0, fov_deg=52.0,
+    target=(-1.5, 2.0, 0.0), distance=14.5, yaw=200.0, pitch=-45.0, fov_deg=52.0,
     width=640, height=480,
 )
 

@@ -23,9 +23,10 @@ from agents.cli import EXIT_INPUT_ERROR, main
 from agents.compare import bootstrap_mean
 from agents.reproduce import ACCEL_TOL_FRACTION, accel_columns, acceleration_bounds
 
-# 16 s covers the first human encounter (t ~ 12-13 s).
-FIRST_ENCOUNTER_S = "16"
-TICKS_16_S = 1600
+# 18 s covers the first human encounter: the robots pass the human at BS1 at
+# t ~ 9-17 s and ride the base torque bounds when they speed up again (t ~ 16.5 s).
+FIRST_ENCOUNTER_S = "18"
+FIRST_ENCOUNTER_TICKS = 1800
 SUMMARY_KEYS = {
     "task_completion_time_s", "min_field_margin", "violation_ticks",
     "robot_caused_violation_ticks", "min_distance_m", "time_c_dot_below_1_s",
@@ -78,7 +79,7 @@ def test_reproduce_csv_has_one_row_per_tick_and_the_columns(reproduction):
     for name, statuses in (("shielded.csv", {"optimal", "relaxed", "fallback"}),
                            ("unshielded.csv", {"none"})):
         rows = read_csv(out / name)
-        assert len(rows) == TICKS_16_S
+        assert len(rows) == FIRST_ENCOUNTER_TICKS
         assert REQUIRED_COLUMNS <= set(rows[0])
         assert {r["shield_status"] for r in rows} <= statuses
         t = np.array([float(r["t"]) for r in rows])
@@ -96,11 +97,15 @@ def test_reproduce_summary_first_encounter(reproduction):
     assert unshielded["violation_ticks"] >= 1
     assert unshielded["min_field_margin"] < 0 < shielded["min_field_margin"]
     assert shielded["time_c_dot_below_1_s"] > 0 and unshielded["time_c_dot_below_1_s"] == 0
+    # the robots crawl past the human at BS1 with F-bar at F-bar_min (within 5 %)
+    assert shielded["time_at_field_min_s"] > 1.0
+    (start, end), = shielded["at_field_min_windows_s"]
+    assert 10.0 < start < end < 18.0
     assert shielded["accel_bound_violations"] == 0
     assert shielded["base_at_bound_ticks"] > 0  # the shield brakes at the torque limit
     assert shielded["task_completion_time_s"] is None  # truncated: JSON null
     assert shielded["shield_status_counts"]["fallback"] == 0
-    assert sum(shielded["shield_status_counts"].values()) == TICKS_16_S
+    assert sum(shielded["shield_status_counts"].values()) == FIRST_ENCOUNTER_TICKS
     assert unshielded["shield_tick_time_mean_ms"] is None
     assert "robot-caused violation ticks" in stdout and "shielded" in stdout
 

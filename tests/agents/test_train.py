@@ -1,12 +1,12 @@
 """agents.train: PPO behind the shield, safe-exploration accounting, save/load, bad input.
 
 Two short PPO runs share the module: one shielded (2 envs, SubprocVecEnv), one
-unshielded (1 env, DummyVecEnv), both on 20 s episodes that go on through a
-contact, so each contains the human's crossing at t ~ 12-13 s. Both start from
-an almost deterministic policy: ``train``'s ``nominal_init`` zeroes the mean
-action, which holds c_dot = 1 (the nominal plan), and ``log_std_init`` =
-CONTROL_LOG_STD leaves little noise around it. Unshielded, that plan violates
-the field when the human crosses (robot-caused, t ~ 12.4-12.9 s), so the
+unshielded (1 env, DummyVecEnv), both on 20 s episodes, so each contains the
+robots passing the human at BS1 (t ~ 9-18 s). Both start from an almost
+deterministic policy: ``train``'s ``nominal_init`` zeroes the mean residual,
+so the agent is the paper's controller, and ``log_std_init`` =
+CONTROL_LOG_STD leaves little noise around it. Unshielded, that controller
+violates the field as it passes BS1 (robot-caused, t ~ 11-13 s), so the
 control run records robot-caused violations for sure; a few hundred PPO
 updates on 2 epochs do not move the policy far from it.
 """
@@ -52,7 +52,7 @@ from shields import CBFShield  # noqa: E402
 CONTROL_LOG_STD = -4.0  # exploration std exp(-4) ~ 0.02: the nominal plan, nearly
 N_STEPS = 128  # per env and rollout
 SHIELDED_TIMESTEPS = 2 * 2 * N_STEPS * 2  # 2 envs x 4 rollouts = 1024 steps, ~5 episodes
-UNSHIELDED_TIMESTEPS = 2 * 2 * N_STEPS + 2 * N_STEPS  # 768 steps: 3 crossings
+UNSHIELDED_TIMESTEPS = 2 * 2 * N_STEPS + 2 * N_STEPS  # 768 steps: 3 encounters
 ALGO_KWARGS = {
     "n_steps": N_STEPS, "batch_size": 64, "n_epochs": 2,
     "policy_kwargs": {"net_arch": [32, 32], "log_std_init": CONTROL_LOG_STD},
@@ -88,7 +88,7 @@ def unshielded(tmp_path_factory) -> TrainResult:
 def test_shielded_training_has_no_robot_caused_violation(shielded: TrainResult) -> None:
     data = read_training_safety(shielded.safety_csv_path)
     assert data["timesteps"][-1] == shielded.timesteps >= SHIELDED_TIMESTEPS
-    assert data["episodes"][-1] >= 4  # the crossing happened in every one of them
+    assert data["episodes"][-1] >= 4  # the encounter happened in every one of them
     assert np.all(data["robot_caused_violation_ticks"] == 0)
     assert shielded.robot_caused_violation_ticks == 0
     assert data["intervention_steps"][-1] > 0  # the shield did act

@@ -14,6 +14,7 @@ from agents.train_human import (
     load_human,
     train_human,
 )
+from hri_envs.core import CELL_FIELD_MIN
 
 TRAIN_STEPS = 128
 SHORT_CYCLES = 32
@@ -27,7 +28,8 @@ def test_the_single_agent_view_is_a_gymnasium_env():
     assert env.observation_space.contains(obs)
     # standing still before the robots start (t < 3 s): F is constant over the step
     obs, reward, terminated, truncated, info = env.step(np.zeros(2, np.float32))
-    assert reward == pytest.approx(-(info["safety_field"] - 33.0) / 33.0, rel=1e-9)
+    margin = (info["safety_field"] - CELL_FIELD_MIN) / CELL_FIELD_MIN
+    assert reward == pytest.approx(-margin, rel=1e-9)
     assert "shield" in info and not terminated
     env.close()
 

@@ -16,6 +16,8 @@ from pettingzoo.test import max_cycles_test, parallel_api_test, parallel_seed_te
 import hri_envs  # noqa: F401  (registers the Gymnasium env)
 from agents.policies import PaperController
 from hri_envs import cooperative_transport_v0 as ct
+from hri_envs.cell import WorkCell
+from hri_envs.core import CELL_FIELD_MIN
 from hri_envs.errors import StateError
 
 API_CYCLES = 25
@@ -64,7 +66,7 @@ def test_agents_spaces_and_metadata():
     obs, infos = env.reset(seed=0)
     for a in env.possible_agents:
         assert env.observation_space(a).contains(obs[a]), a
-        assert infos[a]["safety_field_min"] == 33.0
+        assert infos[a]["safety_field_min"] == CELL_FIELD_MIN
     assert env.state_space.contains(env.state())
     assert env.state().shape == (ct.STATE_DIM,)
     # robot_i sees the team observation plus its one-hot index
@@ -251,7 +253,7 @@ def test_the_human_command_is_norm_clipped(agent_env):
 def test_adversarial_reward_is_minus_the_safety_margin(agent_env):
     obs, _ = agent_env.reset(seed=0)
     _, rewards, _, _, infos = agent_env.step(_zero_actions(agent_env))
-    margin = (infos["human"]["safety_field"] - 33.0) / 33.0
+    margin = (infos["human"]["safety_field"] - CELL_FIELD_MIN) / CELL_FIELD_MIN
     # the human stands still and the robots too (t < 3 s): F is constant over the step
     assert rewards["human"] == pytest.approx(-margin, rel=1e-9)
     assert rewards["human"] == infos["human"]["reward_human_margin"]
@@ -271,7 +273,7 @@ def test_cooperative_reward_is_progress_towards_bs2():
         total += rewards["human"]
         assert infos["human"]["reward_human_contact"] == 0.0
     # 1 s of walking from rest straight at BS2: the metres walked, less than 1.6 m
-    walked = np.linalg.norm(obs["human"][0:2] - np.array([3.0, -2.8]))
+    walked = np.linalg.norm(obs["human"][0:2] - np.array(WorkCell().human_start))
     assert total == pytest.approx(walked, rel=1e-3)
     assert 0.5 < total < HUMAN_SPEED * 1.0
     env.close()

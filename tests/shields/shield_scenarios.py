@@ -4,11 +4,12 @@ Shared by the shield's integration tests (``test_shield_env.py``) and the tick
 benchmark (``benchmarks/bench_shield_tick.py``). Every scenario is the default
 cell and plan (PS1 -> DS -> PS2 -> DS) with a different human:
 
-- ``default``: the paper's schedule (crosses ahead of the first transport
-  t ~ 12-17 s on its way to BS1),
+- ``default``: the paper's schedule (reaches BS1, beside the first
+  transport's path, as the robots pass it at t ~ 9-18 s),
 - ``stands_on_path``: stands on the PS1 -> DS path ahead of the robots,
 - ``charges_load``: a velocity-driven human who, from ``CHARGE_START``,
-  runs at 1.6 m/s at the moving load's centroid,
+  runs at 1.6 m/s at the moving load's centroid, against the paper's
+  F-bar_min = 33 (see :func:`charges_load`),
 - ``waits_at_ds``: stands on the depositing station the load is carried to.
 
 Seed 0 is the nominal scenario; other seeds perturb the human (scripted:
@@ -27,6 +28,7 @@ import numpy as np
 
 from agents.policies import AdversarialPolicy, PaperController, RandomPolicy
 from hri_envs.cell import WorkCell
+from hri_envs.core import PAPER_FIELD_MIN
 from hri_envs.human import MAX_WALKING_SPEED, POINT_NAMES
 from hri_envs.robot import RobotLimits
 from hri_envs.task import POSE_DIM, NominalTrajectory
@@ -43,8 +45,8 @@ LIMITS = RobotLimits()
 
 #: Scripted-human perturbation of seeds >= 1: (time jitter s, position jitter m).
 HUMAN_JITTER = (0.5, 0.25)
-#: The default schedule's first crossing lowers the unshielded F-bar only ~1.5 below
-#: F-bar_min (seed 0); HUMAN_JITTER makes it miss (seeds 2, 3: no violation), this keeps it.
+#: The default schedule's first encounter lowers the unshielded F-bar ~3 below F-bar_min
+#: (seed 0); a smaller jitter than HUMAN_JITTER keeps the violation for every seed.
 DEFAULT_JITTER = (0.2, 0.1)
 
 #: stands_on_path: the human stands on the straight PS1 -> DS line at this fraction
@@ -132,7 +134,7 @@ def _jitter(seed: int, jitter: tuple[float, float] = HUMAN_JITTER) -> dict:
 
 
 def default_scenario(seed: int = 0, duration: float = 18.0) -> Scenario:
-    """The paper's schedule; 18 s covers the first encounter (F-bar lowest at t ~ 12-17 s)."""
+    """The paper's schedule; 18 s covers the first encounter (F-bar lowest at t ~ 11-17 s)."""
     return Scenario("default", duration, _jitter(seed, DEFAULT_JITTER))
 
 
@@ -153,7 +155,13 @@ def waits_at_ds(seed: int = 0, duration: float = 18.0) -> Scenario:
 def charges_load(
     seed: int = 0, duration: float = 14.0, approach_deg: float = CHARGE_APPROACH_DEG
 ) -> Scenario:
-    """A velocity human runs at 1.6 m/s at the moving load from CHARGE_START on."""
+    """A velocity human runs at 1.6 m/s at the moving load from CHARGE_START on.
+
+    Against the paper's F-bar_min = 33, reached only at contact in this cell. Against
+    the cell's 68 (about 0.5 m of clearance) no controller avoids robot-caused ticks:
+    the human, at 1.6 m/s, reaches F-bar_min ~1.5 s after it starts, and bases moving
+    at ~1 m/s need ~2 s to stop at 0.5 m/s^2 (measured: 256 robot-caused ticks of 299).
+    """
     aim, velocity, _ = NOMINAL_PLAN.centroid(CHARGE_AIM_TIME)
     heading = math.atan2(velocity[1], velocity[0]) - math.radians(approach_deg)
     start = aim[:2] + CHARGE_START_DISTANCE * np.array([math.cos(heading), math.sin(heading)])
@@ -164,7 +172,8 @@ def charges_load(
         start_time += float(rng.uniform(-CHARGE_TIME_JITTER, CHARGE_TIME_JITTER))
     return Scenario(
         "charges_load", duration,
-        {"human": "velocity", "human_schedule": [(0.0, float(start[0]), float(start[1]))]},
+        {"human": "velocity", "human_schedule": [(0.0, float(start[0]), float(start[1]))],
+         "field_min": PAPER_FIELD_MIN},
         human_policy=ChargeAtLoad(start=start_time),
     )
 

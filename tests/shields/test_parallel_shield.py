@@ -6,13 +6,13 @@
    the shielded parallel env and the shielded Gymnasium env are bit-identical.
 3. The human's action passes untouched.
 4. The robots' own motion never causes a violation with the shield, for the
-   scripted human (the encounter at t ~ 12-13 s) and for a human agent charging
+   scripted human (the robots pass it at BS1, t ~ 9-15 s) and for a human agent charging
    the load centroid at 1.6 m/s; without the shield the same runs have
    robot-caused violations (the control runs).
 
 Runs keep going through a contact (``terminate_on_contact=False``): with the
-default termination the first contact (t ~ 12.2 s scripted, ~5.4 s charging)
-ends the episode before the field ever drops below F_min.
+default termination the charging human's first contact (t ~ 5.4 s) would end
+the episode before the field drops below F_min.
 """
 
 from __future__ import annotations
@@ -26,10 +26,11 @@ from pettingzoo.test import parallel_api_test
 import hri_envs  # noqa: F401  (registers the Gymnasium env)
 from agents.policies import PaperController
 from hri_envs import cooperative_transport_v0 as ct
+from hri_envs.core import CELL_FIELD_MIN, PAPER_FIELD_MIN
 from shields import CBFShield, IncompatibleEnvError, ParallelCBFShield
 
 API_CYCLES = 20
-ENCOUNTER_CYCLES = 150       # 15 s at 10 Hz: the scripted encounter is at t ~ 12-13 s
+ENCOUNTER_CYCLES = 150       # 15 s at 10 Hz: the robots pass BS1 at t ~ 9-15 s
 CHARGE_SPEED = 1.6           # m/s
 #: The charging human stops once its pelvis is this close (planar, m) to the load
 #: centroid: it then stands inside the formation (as tests/shields/shield_scenarios.py).
@@ -53,7 +54,11 @@ def charge(human_obs: np.ndarray, stop_radius: float = CHARGE_STOP_RADIUS) -> np
 
 def run(human: str, shielded: bool, cycles: int = ENCOUNTER_CYCLES, **charge_kw) -> dict:
     """PaperController robots; robot-caused violation ticks and the shield statuses."""
-    env = ct.parallel_env(human=human, max_cycles=cycles, terminate_on_contact=False)
+    # the charging human agent runs against the paper's F-bar_min (see
+    # tests/shields/shield_scenarios.py charges_load: against the cell's, no braking suffices)
+    field_min = PAPER_FIELD_MIN if human == "agent" else CELL_FIELD_MIN
+    env = ct.parallel_env(human=human, max_cycles=cycles, terminate_on_contact=False,
+                          field_min=field_min)
     if shielded:
         env = ParallelCBFShield(env)
     policy = PaperController()
