@@ -171,6 +171,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         result = train(
             algo=args.algo, shield=args.shield == "on", timesteps=args.timesteps,
             seed=args.seed, n_envs=args.n_envs, out_dir=out, progress_bar=not args.no_progress,
+            residual=None if args.no_residual else "paper",
         )
     except ValueError as exc:  # the library's one-line checks of its arguments
         raise InputError(str(exc)) from None
@@ -273,6 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
     tra.add_argument("--shield", choices=("on", "off"), default="on", help="(default: on)")
     tra.add_argument("--n-envs", type=positive_int, default=1, metavar="K",
                      help="parallel envs (SubprocVecEnv when > 1) (default: 1)")
+    tra.add_argument("--no-residual", action="store_true",
+                     help="the agent's action is the env action (default: it is added to the "
+                          "paper's controller's, so training starts from the baseline)")
     tra.set_defaults(handler=cmd_train)
 
     hum = sub.add_parser(
