@@ -1,18 +1,23 @@
 """Speed of the safety field (shields/field.py) for N = 3 robots, L = 8 links, n_o = 15.
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_field.py
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_field.py [--repeats R] [--number K]
 
-prints microseconds per call (best of several timeit repeats) of evaluate_field, the
-single pass the shield runs every control tick (F-bar, F-bar_i and the affine form of
-its rate), and of the thin wrappers, for three scenes: robots carrying the load at full
-speed (every point faster than m_h), robots slowed down around m_h with one robot still,
-and a human point 5 cm from a link. Not collected by the normal test run; with
+prints microseconds per call, the minimum and the median over R timeit repeats of K
+calls each, of evaluate_field + rate (the single pass the shield runs every control
+tick: F-bar, F-bar_i and the affine form of its rate, applied to the accelerations;
+issue #3 asks for under 150 us) and of the thin wrappers, for three scenes: the typical
+one (robots carrying the load at full speed, every robot point faster than m_h), the
+one around m_h (robots slowed down so that their points cross m_h, one robot still),
+and a human point 5 cm from a link. The minimum is the figure to compare; on a shared
+machine the median shows the noise. Not collected by the normal test run; with
 pytest-benchmark, ``pytest benchmarks/bench_field.py`` times the same call.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
+import statistics
 import sys
 import timeit
 from collections.abc import Callable
@@ -27,7 +32,12 @@ from shields.field import evaluate_field, safety_field, safety_field_rate  # noq
 
 BASES = np.array([[0.0, 0.0], [2.0, 0.0], [1.0, 1.7]])  # platform centres, m
 LINKS = np.array([1.0, 0.8, 0.45, 0.59, 0.13, 0.65, 0.1, 0.1])  # segment lengths, m
-REPEATS, NUMBER = 7, 300
+REPEATS, NUMBER = 30, 100
+SCENES = {  # name: (kind, what it is)
+    "typical": ("moving", "every robot point faster than m_h"),
+    "around m_h": ("slow", "points crossing m_h, one robot still"),
+    "close": ("close", "a hand 5 cm from a link"),
+}
 
 
 def scene(kind: str = "moving", seed: int = 0) -> tuple[np.ndarray, ...]:
@@ -77,21 +87,36 @@ def calls(cfg: tuple[np.ndarray, ...]) -> dict[str, Callable[[], object]]:
     }
 
 
-def per_call_us(fn: Callable[[], object]) -> float:
-    return min(timeit.repeat(fn, number=NUMBER, repeat=REPEATS)) / NUMBER * 1e6
+def per_call_us(fn: Callable[[], object], repeats: int, number: int) -> tuple[float, float]:
+    """(minimum, median) microseconds per call over the repeats."""
+    fn()  # warm the caches
+    times = [t / number * 1e6 for t in timeit.repeat(fn, number=number, repeat=repeats)]
+    return min(times), statistics.median(times)
 
 
-def main() -> None:
-    print(f"safety field, N = 3, L = 8, n_o = 15, best of {REPEATS} x {NUMBER} calls")
-    for kind in ("moving", "slow", "close"):
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=REPEATS)
+    parser.add_argument("--number", type=int, default=NUMBER)
+    args = parser.parse_args(argv)
+    print(f"safety field, N = 3, L = 8, n_o = 15, OPENBLAS_NUM_THREADS = "
+          f"{os.environ.get('OPENBLAS_NUM_THREADS')}: us per call, min / median of "
+          f"{args.repeats} x {args.number} calls")
+    for name, (kind, what) in SCENES.items():
         cfg = scene(kind)
         ev = evaluate_field(*cfg[:4], *cfg[6:])
-        timings = ", ".join(f"{name} {per_call_us(fn):6.1f} us" for name, fn in calls(cfg).items())
-        print(f"  {kind:7s} F-bar = {ev.value:7.3f}, {ev.n_nodes:5d} nodes: {timings}")
+        print(f"  {name} ({what}): F-bar = {ev.value:.3f}, {ev.n_nodes} nodes")
+        for label, fn in calls(cfg).items():
+            best, median = per_call_us(fn, args.repeats, args.number)
+            print(f"    {label:22s} {best:7.1f} / {median:7.1f}")
 
 
 def test_bench_evaluate_field(benchmark) -> None:  # pytest-benchmark, opt-in
     benchmark(calls(scene("moving"))["evaluate_field + rate"])
+
+
+def test_bench_evaluate_field_around_m_h(benchmark) -> None:
+    benchmark(calls(scene("slow"))["evaluate_field + rate"])
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ d(s) = sqrt(h^2 + |e|^2 (s - s*)^2) is nearly singular at s* +- i h/|e| when the
 is close. The substitution s = s* + (h/|e|) sinh(tau) gives d = h cosh(tau) and
 ds/d = dtau/|e|, so d and every 1/d of eq. 20 become entire in tau. The tau range is
 cut at the fixed grid tau = (k - 1/2) chunk_width and at the robot-speed breakpoints
-(see _speed_breaks), and each chunk gets Gauss-Legendre nodes: a close pair gets about
+(see _pieces), and each chunk gets Gauss-Legendre nodes: a close pair gets about
 2 ln(2|e|/h) / chunk_width chunks, a far pair one. The rule moves continuously with the
 state, so F-bar has no artificial jumps between control ticks. The default, 6 nodes
 per chunk of width 0.7, is the cheapest setting found to match adaptive quadrature to
@@ -18,6 +18,17 @@ better than 1e-6 relative (worst case seen: 2e-8 for F, 3e-7 for its rate) for
 distances down to 0.05 m, speeds from 0 to 10 m_h and human speeds up to 2 m/s; see
 tests/shields/test_field.py. Everything is vectorised over robots x links x human
 points x nodes; chunks are flat ragged arrays (np.repeat), with no Python loop.
+
+Cost (issue #3): a call is a fixed sequence of about 120 numpy calls, most on arrays of
+a few hundred to a few thousand numbers, so their fixed overhead sets much of the time
+(benchmarks/bench_field.py times it). Hence: the pair coefficients come from a few
+small matrix products (_Bilinear); one gather gives every chunk its coefficients; the
+node arithmetic uses sinh/cosh directly, and ds = b cosh(tau) dtau, ds/d = dtau/|e|
+are applied per chunk after the node sum (a product with the Gauss-Legendre weights);
+the polynomial parts of the rate's integrand are integrated through the moments of
+m sech^2 / d that the affine form needs anyway; and m (eq. 15) is evaluated only on
+the chunks of pieces slower than m_h (none when a cheap bound shows every robot point
+faster), which come first so that they form a prefix of the chunk arrays.
 
 Guard: a human point closer than D_EPS to a segment's line counts as D_EPS away from
 it, so d >= D_EPS and every term stays finite (never a silent NaN); segments shorter
@@ -43,6 +54,8 @@ D_EPS = 1e-9  # m, floor on point-to-line distances and on segment lengths
 # m(x) = x^3 (M_C3 + M_C4 x + M_C5 x^2) for x = |pdot| / m_h <= 1, and 1 above (eq. 15,
 # the paper's 0 is a typo); m'(x) = M_D x^2 (1 - x)^2.
 M_C3, M_C4, M_C5, M_D = 10.0, -15.0, 6.0, 30.0
+STILL_FRACTION = 1e-4  # |pdot| / m_h below which a whole segment counts as still
+_MAX_LEVELS = 7  # grading k < 7: beyond c sinh(6 width) the near-singularity is negligible
 
 
 @dataclass(frozen=True)
@@ -96,290 +109,475 @@ class FieldEvaluation:
 
     def rate(self, seg_a0: np.ndarray, seg_a1: np.ndarray) -> float:
         """dF-bar/dt (eq. 19) for the endpoint accelerations seg_a0, seg_a1 (N, L, 3)."""
-        return float(self.rate_per_robot(seg_a0, seg_a1).sum())
+        names, arrays = ("seg_a0", "seg_a1"), (seg_a0, seg_a1)
+        _check_shapes(names, arrays, self.W0.shape)
+        try:
+            rate = np.vdot(self.W0, np.asarray(seg_a0, dtype=float)) \
+                + np.vdot(self.W1, np.asarray(seg_a1, dtype=float)) + self.w
+        except (TypeError, ValueError) as err:
+            raise ShieldConfigError(f"seg_a0, seg_a1 must hold real numbers: {err}") from err
+        if not math.isfinite(rate):  # W0, W1 and w are finite: name a bad input
+            _check_finite(names, arrays)
+        return float(rate)
 
     def rate_per_robot(self, seg_a0: np.ndarray, seg_a1: np.ndarray) -> np.ndarray:
         """dF-bar_i/dt for every robot, shape (N,)."""
-        a = _stacked({"seg_a0": seg_a0, "seg_a1": seg_a1}, self.W0.shape)
+        a = _stacked(("seg_a0", "seg_a1"), (seg_a0, seg_a1), self.W0.shape)
         return (self.W0 * a[0] + self.W1 * a[1]).sum(axis=(1, 2)) + self.w_per_robot
 
 
-def _stacked(arrays: dict[str, object], shape: tuple[int, ...]) -> np.ndarray:
-    """The arrays as one float array (k, *shape); ShieldConfigError names a bad one."""
-    for name, a in arrays.items():
-        if np.shape(a) != shape:
+
+def _check_shapes(names: tuple[str, ...], arrays: tuple[object, ...],
+                  shape: tuple[int, ...]) -> None:
+    for name, a in zip(names, arrays, strict=True):
+        if getattr(a, "shape", None) != shape and np.shape(a) != shape:
             raise ShieldConfigError(f"{name} must have shape {shape}, got {np.shape(a)}")
+
+
+def _check_finite(names: tuple[str, ...], arrays: tuple[object, ...]) -> None:
+    for name, a in zip(names, arrays, strict=True):
+        if not np.isfinite(np.asarray(a, dtype=float)).all():
+            raise ShieldConfigError(f"{name} contains NaN or inf")
+
+
+def _stacked(names: tuple[str, ...], arrays: tuple[object, ...], shape: tuple[int, ...],
+             side_by_side: bool = False) -> np.ndarray:
+    """The arrays as one float array, (k, *shape), or side by side along the last axis
+    (*shape[:-1], k * shape[-1]); ShieldConfigError names a bad one."""
+    _check_shapes(names, arrays, shape)
     try:
-        out = np.array(list(arrays.values()), dtype=float)
+        if side_by_side:
+            out = np.concatenate(arrays, axis=-1, dtype=float)
+        else:
+            out = np.array(arrays, dtype=float)
     except (TypeError, ValueError) as err:
-        raise ShieldConfigError(f"{', '.join(arrays)} must hold real numbers: {err}") from err
-    if not math.isfinite(np.add.reduce(out, axis=None)):  # one pass; exact check on failure
-        bad = [n for n, a in zip(arrays, out, strict=True) if not np.isfinite(a).all()]
-        if bad:
-            raise ShieldConfigError(f"{bad[0]} contains NaN or inf")
+        raise ShieldConfigError(f"{', '.join(names)} must hold real numbers: {err}") from err
+    if not math.isfinite(np.vdot(out, out)):  # one pass (inf also on overflow: then
+        _check_finite(names, arrays)  # the exact check passes)
     return out
 
 
-def _inputs(seg: dict[str, object], hum: dict[str, object]) -> tuple[np.ndarray, np.ndarray]:
-    """Validated (k, N, L, 3) and (3, n_o, 3) arrays, positions centred on the human (the
-    field is translation invariant; centring limits cancellation in the dot products)."""
-    shape = np.shape(seg["seg_p0"])
+def _inputs(seg: tuple[object, ...], hum: tuple[object, ...],
+            seg_names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Validated segment rows (N, L, 3 k) (p0, p1, v0, v1[, a0, a1] side by side) and
+    human columns (9, n_o) (p, v, a, one coordinate a row)."""
+    shape = getattr(seg[0], "shape", None) or np.shape(seg[0])
     if len(shape) != 3 or shape[2] != 3 or 0 in shape:
         raise ShieldConfigError(f"seg_p0 must have shape (N, L, 3), N, L >= 1, got {shape}")
-    h_shape = np.shape(hum["human_p"])
+    h_shape = getattr(hum[0], "shape", None) or np.shape(hum[0])
     if len(h_shape) != 2 or h_shape[1] != 3 or h_shape[0] == 0:
         raise ShieldConfigError(f"human_p must have shape (n_o, 3), n_o >= 1, got {h_shape}")
-    s, h = _stacked(seg, shape), _stacked(hum, h_shape)
-    centre = np.add.reduce(h[0], axis=0) * (1.0 / h_shape[0])
-    s[:2] -= centre
-    h[0] -= centre
+    s = _stacked(seg_names, seg, shape, side_by_side=True)
+    h = _stacked(_HUM, hum, h_shape).transpose(0, 2, 1).reshape(9, h_shape[0])
     return s, h
 
 
-# Pair coefficients are bilinear in the segment atoms (p0, v0, e = p1 - p0, dv = v1 - v0,
-# a0, da = a1 - a0) and the human atoms (po, vo, ao), with r0 = p0 - po and u0 = v0 - vo,
-# so one matrix product evaluates them all (_PairTable). Each polynomial in s is given by
-# its s^0, s^1, s^2 coefficients; all are evaluated together at the nodes.
-_SEG_ATOMS, _HUM_ATOMS = ("p0", "v0", "e", "dv", "a0", "da"), ("po", "vo", "ao")
+_SEG = ("seg_p0", "seg_p1", "seg_v0", "seg_v1")
+_SEG_ACC = (*_SEG, "seg_a0", "seg_a1")
+_HUM = ("human_p", "human_v", "human_a")
+
+# Pair coefficients are bilinear in the segment atoms (p0, e = p1 - p0, v0, dv = v1 - v0,
+# a0, da = a1 - a0) and the human atoms (po, vo, ao), with r0 = p0 - po and u0 = v0 - vo.
+# Each polynomial in s is given by its s^0, s^1, s^2 coefficients.
+_SEG_ATOMS, _HUM_ATOMS = ("p0", "e", "v0", "dv", "a0", "da"), ("po", "vo", "ao")
 _SEG_FROM_INPUT = np.array([  # the atoms from the inputs (p0, p1, v0, v1, a0, a1)
-    [1, 0, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0], [-1, 1, 0, 0, 0, 0],
+    [1, 0, 0, 0, 0, 0], [-1, 1, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0],
     [0, 0, -1, 1, 0, 0], [0, 0, 0, 0, 1, 0], [0, 0, 0, 0, -1, 1]], dtype=float)
 _COMBOS = {"r0": {"p0": 1.0, "po": -1.0}, "u0": {"v0": 1.0, "vo": -1.0}}
-_DERIVED = ("s_star", "b_half", "h_half")  # columns filled in after the product
-_SCALARS = {"r0e": "r0.e", "r0r0": "r0.r0", "ee": "e.e"}
-_POLYS = {
-    "rho": ("r0.u0", "r0.dv + e.u0", "e.dv"),  # (p - p_o).(pdot - pdot_o)
-    "uu": ("u0.u0", "2 u0.dv", "dv.dv"),  # |pdot - pdot_o|^2
-    "rao": ("r0.ao", "e.ao", ""),  # (p - p_o).pddot_o
-    "vv": ("v0.v0", "2 v0.dv", "dv.dv"),  # |pdot|^2
-}
-_DIRECT_POLYS = {"ra": ("r0.a0", "r0.da + e.a0", "e.da"),  # (p - p_o).pddot
-                 "va": ("v0.a0", "v0.da + dv.a0", "dv.da")}  # pdot.pddot
 
 
-class _PairTable:
-    """Coefficient table (n_cols, n_s, n_o): _DERIVED, _SCALARS, poly coefficients by power."""
+class _Bilinear:
+    """Coefficients that are bilinear forms in the segment and the human atoms.
 
-    def __init__(self, polys: dict[str, tuple[str, str, str]]) -> None:
-        self.n_g, self.poly = len(polys), {name: k for k, name in enumerate(polys)}
-        self.col = {name: k for k, name in enumerate((*_DERIVED, *_SCALARS))}
-        self.power = len(self.col)  # first column of the s^0 block
-        self.n_cols, self.n_seg = self.power + 3 * self.n_g, 4 + 2 * ("ra" in polys)
-        seg, hum = _SEG_ATOMS[: self.n_seg], _HUM_ATOMS
-        seg_seg = np.zeros((self.n_cols, len(seg), len(seg)))
-        cross = np.zeros((self.n_cols, len(seg), len(hum)))
-        hum_hum = np.zeros((self.n_cols, len(hum), len(hum)))
-        specs = [*_SCALARS.values(), *(p[k] for k in range(3) for p in polys.values())]
-        for q, spec in enumerate(specs, start=len(_DERIVED)):
-            for term in filter(None, spec.split("+")):
+    A pair column (n_s, n_o) is a segment part (from the segment's own dot products) +
+    a cross part (one matrix product over the atoms' coordinates) + a human part; a
+    segment column (n_s,) has the segment part only. ``evaluate`` gives both."""
+
+    def __init__(self, pair_specs: tuple[str, ...], seg_specs: tuple[str, ...],
+                 n_seg: int) -> None:
+        seg, hum = _SEG_ATOMS[:n_seg], _HUM_ATOMS
+        specs = (*pair_specs, *seg_specs)
+        n = len(specs)
+        seg_seg = np.zeros((n, n_seg, n_seg))
+        cross = np.zeros((n, n_seg, len(hum)))
+        hum_hum = np.zeros((n, len(hum), len(hum)))
+        for q, spec in enumerate(specs):
+            for term in filter(None, spec.replace(" - ", " + -1 ").split(" + ")):
                 *factor, dot = term.split()
                 x, y = (_COMBOS.get(v, {v: 1.0}) for v in dot.split("."))
                 for a, b in ((a, b) for a in x for b in y):
                     c = x[a] * y[b] * (float(factor[0]) if factor else 1.0)
                     a, b = (b, a) if a in hum and b in seg else (a, b)  # segment atom first
                     if a in hum:
-                        hum_hum[q, hum.index(a), hum.index(b)] += c
+                        i, j = sorted((hum.index(a), hum.index(b)))
+                        hum_hum[q, i, j] += c
                     elif b in hum:
                         cross[q, seg.index(a), hum.index(b)] += c
                     else:
-                        seg_seg[q, seg.index(a), seg.index(b)] += c
-        self.cross = cross.reshape(-1, len(hum))
-        self.seg_coef, self.hum_coef = seg_seg.reshape(self.n_cols, -1), hum_hum.reshape(
-            self.n_cols, -1)
-        self._tiles: dict[int, np.ndarray] = {}  # seg_coef repeated for n_o human points
+                        i, j = sorted((seg.index(a), seg.index(b)))
+                        seg_seg[q, i, j] += c
+        n_pair = len(pair_specs)
+        if cross[n_pair:].any() or hum_hum[n_pair:].any():
+            raise ValueError("a segment column depends on the human")
+        self.n_pair, self.n_seg = n_pair, n_seg
+        # products of coordinates (x_a x_b for each used atom pair (a, b) and axis), and
+        # a matrix that sums them over the axes with the coefficients
+        self.seg_idx, self.seg_coef = self._products(seg_seg, n_seg)
+        self.hum_idx, self.hum_coef = self._products(hum_hum[:n_pair], len(hum))
+        self.cross = cross[:n_pair].reshape(-1, len(hum))  # (column, seg atom) x human atom
 
-    def evaluate(self, seg: np.ndarray, hum: np.ndarray) -> np.ndarray:
-        """seg (n_s, atoms, 3), hum (atoms, n_o, 3) -> table (n_cols, n_s, n_o)."""
-        n_s, n_o = seg.shape[0], hum.shape[1]
-        if n_o not in self._tiles:
-            self._tiles[n_o] = np.repeat(self.seg_coef[:, :, None], n_o, axis=2)
-        gram_s = np.matmul(seg, seg.transpose(0, 2, 1)).reshape(n_s, -1)
-        gram_h = np.matmul(hum.transpose(1, 0, 2), hum.transpose(1, 2, 0)).reshape(n_o, -1)
-        # table[q] = x y[q]: x = (segment atoms, segment dots, 1) per segment, y[q] =
-        # (human atoms through the cross terms, segment-dot weights, human dots) per point
-        cross = self.cross @ hum.transpose(0, 2, 1).reshape(hum.shape[0], -1)
-        y = np.concatenate([cross.reshape(self.n_cols, -1, n_o), self._tiles[n_o],
-                            (self.hum_coef @ gram_h.T)[:, None]], axis=1)
-        x = np.concatenate([seg.reshape(n_s, -1), gram_s, np.ones((n_s, 1))], axis=1)
-        return np.matmul(x, y)
+    @staticmethod
+    def _products(coef: np.ndarray, n_atoms: int) -> tuple[np.ndarray, np.ndarray]:
+        used = np.argwhere(coef.any(axis=0))  # atom pairs (a <= b)
+        idx = np.concatenate([(3 * used[:, k:k + 1] + np.arange(3)).ravel() for k in (0, 1)])
+        mat = np.repeat(coef[:, used[:, 0], used[:, 1]], 3, axis=1)  # (columns, used * 3)
+        idx.flags.writeable = mat.flags.writeable = False
+        return idx, mat
+
+    def evaluate(self, seg_cols: np.ndarray, hum: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """seg_cols (n_seg * 3, n_s) and hum (9, n_o), the atoms' coordinates a row each
+        -> pair columns (n_pair, n_s, n_o) and segment parts of all columns (n, n_s)."""
+        n_o = hum.shape[1]
+        # k[q, (a, x), j] = sum_b cross[q, a, b] hum[(b, x), j]
+        k = (self.cross @ hum.reshape(3, -1)).reshape(self.n_pair, -1, n_o)
+        out = np.matmul(seg_cols.T, k)
+        half = self.hum_idx.size // 2
+        prod = hum.take(self.hum_idx, axis=0)
+        out += (self.hum_coef @ (prod[:half] * prod[half:]))[:, None, :]
+        half = self.seg_idx.size // 2
+        prod = seg_cols.take(self.seg_idx, axis=0)
+        seg_part = self.seg_coef @ (prod[:half] * prod[half:])
+        out += seg_part[: self.n_pair, :, None]
+        return out, seg_part
 
 
-_TABLE, _DIRECT_TABLE = _PairTable(_POLYS), _PairTable(_POLYS | _DIRECT_POLYS)
+# Pair columns, in this order: s* (room for it, see _integrate), h (first |p0 - po|^2),
+# b (first -(p0 - po).e), the polynomials rho = (p - p_o).(pdot - pdot_o) and
+# acc = |pdot - pdot_o|^2 - (p - p_o).pddot_o (+ (p - p_o).pddot for the direct rate).
+# Segment columns: |e|^2, the coefficients of |pdot|^2 = vv0 + vv1 s + vv2 s^2 (as vv2,
+# vv1, vv0 = v0.v0), then v0.v1, v1.v1, and for the direct rate those of pdot.pddot.
+_PAIR = ("", "r0.r0", "-1 r0.e", "r0.u0", "r0.dv + e.u0", "e.dv")
+_ACC = ("u0.u0 - r0.ao", "2 u0.dv - e.ao", "dv.dv")
+_ACC_DIRECT = ("u0.u0 - r0.ao + r0.a0", "2 u0.dv - e.ao + r0.da + e.a0", "dv.dv + e.da")
+_SEG_COLS = ("e.e", "dv.dv", "2 v0.dv", "v0.v0", "v0.v0 + v0.dv", "v0.v0 + 2 v0.dv + dv.dv")
+_VA = ("v0.a0", "v0.da + dv.a0", "dv.da")
+_TABLES = {
+    "value": _Bilinear(_PAIR, _SEG_COLS, 4),
+    "affine": _Bilinear((*_PAIR, *_ACC), _SEG_COLS, 4),
+    "direct": _Bilinear((*_PAIR, *_ACC_DIRECT), (*_SEG_COLS, *_VA), 6),
+}
 
 
 @lru_cache(maxsize=8)
-def _gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+def _rule(n: int, width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes as a map from chunk ends (lo, hi) to tau, their weights, and
+    the speed grading -+ sinh(k width), k = 0 .. _MAX_LEVELS - 1, sorted (see _pieces)."""
     x, w = np.polynomial.legendre.leggauss(n)
-    x.flags.writeable = w.flags.writeable = False
-    return x, w
+    ends = 0.5 * width * np.column_stack([1.0 - x, 1.0 + x])
+    sinh_k = np.sinh(width * np.arange(1, _MAX_LEVELS))
+    grading = np.concatenate([-sinh_k[::-1], [0.0], sinh_k])[:, None]
+    for a in (ends, w, grading):
+        a.flags.writeable = False
+    return ends, w, grading
 
 
-def _speed_breaks(vv: np.ndarray, m_h: float, width: float) -> tuple[np.ndarray, bool]:
-    """Sorted s-breakpoints (n_b, n_s) of |pdot(s)|^2 = vv0 + vv1 s + vv2 s^2 (vv: 3, n_s),
-    and whether any segment point is slower than m_h (else m = 1 and is skipped).
+def _pieces(vv: np.ndarray, v1v1: np.ndarray, m_h: float, grading: np.ndarray) -> tuple | None:
+    """Speed pieces of the segments: (segment, s_lo, s_hi) of each piece, the still ones
+    (|pdot| = 0, so m = m' = 0) first, then the slow ones (|pdot| < m_h, where m < 1),
+    and their numbers; None if every segment is one piece faster than m_h.
+    vv (3, n_s): |pdot(s)|^2 = vv0 + vv1 s + vv2 s^2; v1v1 (n_s,): |pdot(1)|^2.
 
     Breakpoints: the crossings s_v -+ g of |pdot| = m_h, where m is only C2, and, in
-    between, s_v -+ c sinh(k width), k = 0, 1, ..., with s_v the slowest point and
+    between, s_v -+ c sinh(k width), k = 1, ..., with s_v the slowest point and
     c = v_min / |dv|: |pdot(s)| = |dv| sqrt(c^2 + (s - s_v)^2) is nearly singular at
     s_v +- i c, and this grading (as tau does for d) keeps each piece clear of it.
-    Absent or outside breakpoints collapse onto 0 or 1 (empty pieces) and stay sorted.
+    Breakpoints outside [0, 1] collapse onto 0 or 1 (empty pieces, dropped). A piece
+    lies on one side of m_h: the first and the last are fast, the others slow.
     """
-    a = np.maximum(vv[2], D_EPS * D_EPS)  # (1e-9 m/s)^2: constant speed below
-    s_v = vv[1] * (-0.5) / a
-    v_min2 = np.maximum(vv[0] - a * s_v * s_v, 0.0)
-    # The speed goes below m_h somewhere on the segment's line, on a segment that is not
-    # all but still: there m <= M_C3 x^3 and m' <= M_D x^2 with x < STILL_FRACTION, far
-    # below the quadrature tolerance, so grading around its slowest point buys nothing.
-    v_max2 = np.maximum(vv[0], vv[0] + vv[1] + vv[2])  # |pdot|^2 is convex in s
-    dips = (v_min2 < m_h * m_h) & (v_max2 > (STILL_FRACTION * m_h) ** 2)
-    if not (dips & (vv[2] > 0)).any():  # |pdot| never crosses m_h: its sign at s = 0 holds
-        return _NO_BREAKS.repeat(vv.shape[1], axis=1), bool((vv[0] < m_h * m_h).any())
-    gap = np.sqrt((m_h * m_h - np.minimum(v_min2, m_h * m_h)) / a)
-    c = np.sqrt(v_min2 / a)
-    levels = np.arcsinh(gap[dips] / np.maximum(c[dips], D_EPS)).max() / width
-    sinh_k = np.sinh(width * np.arange(1, min(int(np.ceil(levels)), _MAX_LEVELS)))
-    grade = np.minimum(c * sinh_k[:, None], gap)
-    offsets = np.concatenate([-gap[None], -grade[::-1], 0.0 * gap[None], grade, gap[None]])
-    breaks = np.empty((offsets.shape[0] + 2, vv.shape[1]))
-    breaks[0], breaks[-1] = 0.0, 1.0
-    np.multiply(s_v + offsets, dips, out=breaks[1:-1])
-    np.minimum(np.maximum(breaks, 0.0, out=breaks), 1.0, out=breaks)
-    s_min = breaks[breaks.shape[0] // 2]  # slowest point on [0, 1], or 0 if never slow
-    slowest = vv[0] + s_min * (vv[1] + s_min * vv[2])
-    return breaks, bool((slowest < m_h * m_h).any())
+    m2 = m_h * m_h
+    v0, v1, v2 = vv
+    n_s = v0.size
+    top = np.maximum(v0, v1v1)  # the largest |pdot|^2 on [0, 1] (it is convex in s)
+    # kind of a whole segment: 0 still, 1 slow all along (all but still: there m <=
+    # M_C3 x^3 and m' <= M_D x^2 with x < STILL_FRACTION, far below the quadrature
+    # tolerance, so grading around its slowest point buys nothing), 2 otherwise
+    whole = np.subtract(2, top <= (STILL_FRACTION * m_h) ** 2, dtype=np.int8)
+    whole -= top == 0.0
+    a = np.maximum(v2, D_EPS * D_EPS)  # (1e-9 m/s)^2: constant speed below
+    s_v = v1 / a
+    s_v *= -0.5
+    v_min2 = v1 * s_v
+    v_min2 *= 0.5
+    v_min2 += v0
+    np.maximum(v_min2, 0.0, out=v_min2)
+    gap = np.minimum(v_min2, m2)
+    np.subtract(m2, gap, out=gap)
+    gap /= a
+    np.sqrt(gap, out=gap)
+    # the speed goes below m_h on (0, 1): slow between the crossings s_v -+ gap
+    dips = np.abs(s_v - 0.5) < gap + 0.5
+    dips &= gap > 0.0
+    dips &= whole == 2
+    if np.count_nonzero(dips):
+        c = v_min2 / a
+        np.sqrt(c, out=c)
+        n_b = grading.shape[0] + 4
+        breaks = np.empty((n_b, n_s))
+        breaks[0], breaks[-1] = 0.0, 1.0
+        offsets = breaks[1:-1]
+        grade = offsets[1:-1]
+        np.multiply(c, grading, out=grade)
+        np.minimum(grade, gap, out=grade)
+        offsets[0] = np.negative(gap, out=c)
+        np.maximum(grade, c, out=grade)
+        offsets[-1] = gap
+        offsets += s_v
+        offsets *= dips
+        np.maximum(offsets, 0.0, out=offsets)
+        np.minimum(offsets, 1.0, out=offsets)
+        nonempty = np.flatnonzero(breaks[1:] > breaks[:-1])  # over (piece, segment)
+        kinds = np.ones((n_b - 1, n_s), dtype=np.int8)
+        kinds[0], kinds[-1] = 2, whole
+        kind = kinds.ravel().take(nonempty)
+        seg = nonempty % n_s
+        s_lo, s_hi = breaks[:-1].ravel().take(nonempty), breaks[1:].ravel().take(nonempty)
+    else:
+        if np.count_nonzero(whole == 2) == n_s:
+            return None
+        kind, seg, s_lo, s_hi = whole, np.arange(n_s), np.zeros(n_s), np.ones(n_s)
+    counts = np.bincount(kind, minlength=3)
+    order = np.argsort(kind, kind="stable")
+    return (seg.take(order), s_lo.take(order), s_hi.take(order),
+            int(counts[0]), int(counts[0] + counts[1]))
 
 
-_NO_BREAKS = np.array([[0.0], [1.0]])
-STILL_FRACTION = 1e-4  # |pdot| / m_h below which a whole segment counts as still
-_MAX_LEVELS = 7  # grading k < 7: beyond c sinh(6 width) the near-singularity is negligible
+def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) -> tuple:
+    """Chunk sums of the field's integrands, for seg (N, L, 3 k): p0, p1, v0, v1 and, for
+    the direct rate, a0, a1, side by side; hum (9, n_o): positions, velocities,
+    accelerations, one coordinate a row (centred in place). Returns (rows, pair of each
+    chunk, segment atoms (p0, e, v0, dv, ...) (3 atoms, n_s), number of c2 rows + 2,
+    node count).
 
-
-def _chunks(u_a: np.ndarray, u_b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Cut pieces [u_a, u_b] (flat) at the half-integers: flat ragged chunks.
-
-    Returns (piece index, lower, upper) per chunk, in piece order; empty pieces get none.
+    Rows, each summed over a chunk's nodes, times the chunk's weight and over n_o, so
+    that their sum over a pair's chunks is its share of eq. 18 (the integral over s in
+    [0, 1], over n_o): f (eq. 16); fdot without the robot acceleration (the full fdot
+    for mode "direct"); for mode "affine" and only if some piece is slower than m_h, the
+    moments of s^k (k = 0, 1, 2) of c2 = (alpha2 - f_min) m'(x) / (m_h |pdot|), weight
+    of pdot . pddot (without the factor M_D / m_h^2); then those of c1 = m sech^2(ddot)
+    / d, weight of (p - p_o) . pddot (eq. 20); and last the integral of c1 ddot^2 (used
+    in the second row). Mode "value": the first row only.
     """
-    first = np.floor(u_a + 0.5)  # index of the grid cell [k - 1/2, k + 1/2] holding u_a
-    count = ((np.ceil(u_b + 0.5) - first) * (u_b > u_a)).astype(np.intp)
-    piece = np.arange(count.size).repeat(count)
-    start = count.cumsum() - count
-    k = first[piece] + (np.arange(piece.size) - start[piece])
-    return piece, np.maximum(u_a[piece], k - 0.5), np.minimum(u_b[piece], k + 0.5)
+    tab_def = _TABLES[mode]
+    n_s, n_o = seg.shape[0] * seg.shape[1], hum.shape[1]
+    n_p, width, f_min = n_s * n_o, prm.chunk_width, prm.f_min
+    # positions relative to the first human point: the field is translation invariant,
+    # and this limits cancellation in the dot products
+    centre = hum[:3, :1].copy()
+    hum[:3] -= centre
+    seg_cols = _seg_map(seg.shape[2] // 3, tab_def.n_seg) @ seg.reshape(n_s, -1).T
+    seg_cols[:3] -= centre
+    tab, seg_part = tab_def.evaluate(seg_cols, hum)  # (pair columns, n_s, n_o), (cols, n_s)
+    n_pair = tab_def.n_pair
+    ee, vv_rev = seg_part[n_pair], seg_part[n_pair + 1: n_pair + 4]  # vv2, vv1, vv0
+    bern = seg_part[n_pair + 3: n_pair + 6]  # v0.v0, v0.v1, v1.v1
+    rate = mode != "value"
 
+    inv_len2 = np.maximum(ee, D_EPS * D_EPS)
+    np.divide(1.0, inv_len2, out=inv_len2)  # 1 / |e|^2
+    inv_len = np.sqrt(inv_len2)
+    inv_len2 *= ee > D_EPS * D_EPS  # shorter segments count as points: s* = 0
+    s_star, h, b = tab[0], tab[1], tab[2]  # filled in place
+    np.multiply(b, inv_len2[:, None], out=s_star)  # s* = -(p0 - po).e / |e|^2
+    b *= s_star
+    h -= b  # the squared distance to the segment's line
+    np.maximum(h, D_EPS * D_EPS, out=h)
+    np.sqrt(h, out=h)
+    np.multiply(h, inv_len[:, None], out=b)  # s = s* + b sinh(tau)
+    ends_tau, wq, grading = _rule(prm.nodes, width)
+    # |pdot|^2 = (1 - s)^2 v0.v0 + 2 s (1 - s) v0.v1 + s^2 v1.v1 >= min(v0.v0, v0.v1,
+    # v1.v1) on [0, 1]: if that is m_h^2 or more, no point is slow
+    fast = np.minimum.reduce(bern, axis=None) >= prm.m_h * prm.m_h
+    pieces = None if fast else _pieces(vv_rev[::-1], bern[2], prm.m_h, grading)
 
-def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams) -> tuple:
-    """Per-pair integrals (rows, N*L, n_o), the segment atoms and the node count.
+    # For every piece and human point: tau at the piece's ends in units of chunk_width,
+    # the lower end of its first grid cell (see below) and the pair.
+    if pieces is None:
+        n_still = n_m = 0
+        ends = np.empty((4, n_p))
+        u = ends[:2].reshape(2, n_s, n_o)
+        np.subtract(_UNIT, s_star, out=u)
+        u /= b
+        ends[3] = _pair_index(n_p)
+    else:
+        seg_of, s_lo, s_hi, n_still, n_m = pieces
+        ends = np.empty((4, seg_of.size * n_o))
+        u = ends[:2].reshape(2, -1, n_o)
+        np.subtract(np.array([s_lo, s_hi])[:, :, None], s_star.take(seg_of, axis=0), out=u)
+        u /= b.take(seg_of, axis=0)
+        np.add((n_o * seg_of)[:, None], _pair_index(n_o), out=ends[3].reshape(-1, n_o))
+    np.arcsinh(u, out=u)
+    u *= 1.0 / width
+    # chunks: the pieces [u_a, u_b] cut at the half-integers (grid cells [k -+ 1/2]),
+    # flat and in piece order; rint gives the cells of the ends (at a tie, at worst one
+    # more chunk, of zero width)
+    cell = np.rint(ends[:2])
+    count = cell[1] - cell[0]
+    count += 1.0
+    csum = np.add.accumulate(count)
+    n_chunks = int(csum[-1])
+    np.subtract(cell[1], csum, out=ends[2])  # + chunk index + 1/2: lower end of its cell
+    chunks = ends.repeat(count.astype(np.intp), axis=1)
+    lo_hi, cell = chunks[:2], chunks[2]
+    cell += _half_index(n_chunks)
+    np.maximum(lo_hi[0], cell, out=lo_hi[0])
+    cell += 1.0
+    np.minimum(lo_hi[1], cell, out=lo_hi[1])
+    pair = chunks[3].astype(np.intp)
+    # the chunks of still pieces, then of slow ones: prefixes
+    n_still = int(csum[n_still * n_o - 1]) if n_still else 0
+    n_m = int(csum[n_m * n_o - 1]) if n_m else 0
 
-    seg (4 or 6, N, L, 3): p0, p1, v0, v1 and, for the direct rate, a0, a1; hum
-    (3, n_o, 3): positions, velocities, accelerations. Rows: the integral of f (eq. 16),
-    of fdot without the robot acceleration (the full fdot for the direct rate), then
-    for the affine form the moments of s^k (k = 0, 1, 2) of c1 = m sech^2(ddot) / d,
-    weight of (p - p_o) . pddot, and c2 = (alpha2 - f_min) m'(x) / (m_h |pdot|), weight
-    of pdot . pddot (eq. 20).
-    """
-    direct = seg.shape[0] == 6
-    tab_def = _DIRECT_TABLE if direct else _TABLE
-    col, n_s, n_o = tab_def.col, seg.shape[1] * seg.shape[2], hum.shape[1]
-    atoms = (_SEG_FROM_INPUT[: tab_def.n_seg, : seg.shape[0]] @ seg.reshape(seg.shape[0], -1))
-    atoms = atoms.reshape(-1, n_s, 3).transpose(1, 0, 2)  # (n_s, atoms, 3)
-    tab = tab_def.evaluate(atoms, hum)
-
-    ee = tab[col["ee"], :, :1]
-    long_seg = ee > D_EPS * D_EPS  # shorter segments count as points (e = 0)
-    ee = np.where(long_seg, ee, D_EPS * D_EPS)
-    r0e = tab[col["r0e"]] * long_seg
-    s_star = -r0e / ee
-    h = np.sqrt(np.maximum(tab[col["r0r0"]] + s_star * r0e, D_EPS * D_EPS))
-    b = h / np.sqrt(ee)  # s = s* + b sinh(tau)
-    tab[col["s_star"]], tab[col["b_half"]], tab[col["h_half"]] = s_star, 0.5 * b, 0.5 * h
-    g, n_g, p0 = tab_def.poly, tab_def.n_g, tab_def.power
-    breaks, need_m = _speed_breaks(tab[p0 + g["vv"]::n_g, :, 0], prm.m_h, prm.chunk_width)
-    # tau at the ends of the non-empty speed pieces, in units of chunk_width (the grid
-    # is at the half-integers), for every human point: (pieces, n_o)
-    nonempty = np.flatnonzero(breaks[1:] > breaks[:-1])  # over (piece, segment)
-    seg_of = nonempty % n_s
-    s_rel, b_rel = s_star[seg_of], b[seg_of]
-    u_a = np.arcsinh((breaks[:-1].ravel()[nonempty, None] - s_rel) / b_rel)
-    u_b = np.arcsinh((breaks[1:].ravel()[nonempty, None] - s_rel) / b_rel)
-    u_a *= 1.0 / prm.chunk_width
-    u_b *= 1.0 / prm.chunk_width
-    piece, lo, hi = _chunks(u_a.ravel(), u_b.ravel())
-    n_p = n_s * n_o
-    pair = (seg_of[:, None] * n_o + np.arange(n_o)).ravel()[piece]
-
-    c = tab.reshape(tab_def.n_cols, -1).take(pair, axis=1)  # (columns, chunks)
-    xq, wq = _gauss_legendre(prm.nodes)
-    half = (hi - lo) * (0.5 * prm.chunk_width)
-    em = np.multiply.outer(xq, half)
-    em += (lo + hi) * (0.5 * prm.chunk_width)
-    np.expm1(em, out=em)  # e^tau - 1 at the nodes (nodes, chunks): exact for tiny tau
-    ex = em + 1.0
-    iex = 1.0 / ex
-    s = iex + 1.0
-    s *= em  # 2 sinh(tau), without cancellation
-    s *= c[col["b_half"]]
-    s += c[col["s_star"]]
-    ex += iex  # 2 cosh(tau)
-    d = c[col["h_half"]] * ex
-    wgt = np.multiply.outer(wq, half * c[col["b_half"]])
-    wgt *= ex  # ds = b cosh(tau) dtau
-    n_eval = n_g if need_m or direct else g["vv"]  # |pdot|^2 only matters where m < 1
-    poly = c[p0 + 2 * n_g: p0 + 2 * n_g + n_eval, None] * s  # Horner, all at once
-    poly += c[p0 + n_g: p0 + n_g + n_eval, None]
-    poly *= s
-    poly += c[p0: p0 + n_eval, None]
-
-    # rows: f - f_min, fdot without pddot, then s^k moments of c1 (and of c2)
-    rows = np.empty((2 if direct else 5 + 3 * need_m, *s.shape))
-    ddot = np.divide(poly[g["rho"]], d)
+    # nodes (nodes, chunks): s = s* + b sinh(tau), d = h cosh(tau), ddot = rho / d
+    coef = tab.reshape(tab.shape[0], -1).take(pair, axis=1)
+    s_c, h_c, b_c, rho0, rho1, rho2 = coef[:6]
+    acc_c = coef[6:]
+    tau = ends_tau @ lo_hi
+    sh, ch = np.sinh(tau), np.cosh(tau, out=tau)
+    s = sh * b_c
+    s += s_c
+    d = ch * h_c
+    ddot = s * rho2  # Horner
+    ddot += rho1
+    ddot *= s
+    ddot += rho0
+    ddot /= d
     t = np.tanh(ddot)
-    t_f = np.subtract(t, prm.f_min, out=rows[0])
-    c1 = np.multiply(t, t, out=rows[2] if not direct else None)
-    np.subtract(1.0, c1, out=c1)  # dalpha2/dddot = sech^2(ddot)
-    c1 /= d
-    if need_m:
-        x = np.sqrt(np.maximum(poly[g["vv"]], 0.0))
-        x *= 1.0 / prm.m_h
-        np.minimum(x, 1.0, out=x)  # m = 1 and m' = 0 from m_h on
-        m = x * x * x * (M_C3 + x * (M_C4 + M_C5 * x))
-        # dm/dpdot . pddot = m'(x) / (m_h |pdot|) pdot . pddot, and m'(x) / x = M_D x (1 - x)^2
-        c2 = np.multiply(x, (M_D / (prm.m_h * prm.m_h)) * t_f,
-                         out=rows[5] if not direct else None)
-        x -= 1.0
-        c2 *= x * x
-        t_f *= m
-        c1 *= m
-    t_f += d  # f - f_min = d + m (alpha2 - f_min)
-    # fdot without pddot: alpha1' ddot + m sech^2 (|u|^2 - ddot^2 - r . pddot_o) / d
-    acc = poly[g["uu"]] - poly[g["rao"]]
-    acc -= ddot * ddot
-    if direct:
-        acc += poly[g["ra"]]
-    np.multiply(c1, acc, out=rows[1])
-    rows[1] += ddot
-    if direct and need_m:
-        rows[1] += c2 * poly[g["va"]]
-    if not direct:
-        for k in range(3, rows.shape[0], 3):  # s and s^2 moments of c1 (k = 3), c2 (k = 6)
-            np.multiply(rows[k - 1], s, out=rows[k])
-            np.multiply(rows[k], s, out=rows[k + 1])
-    per_chunk = np.einsum("rqc,qc->rc", rows, wgt)
-    index = pair + n_p * np.arange(rows.shape[0])[:, None]
-    sums = np.bincount(index.ravel(), per_chunk.ravel(), minlength=rows.shape[0] * n_p)
-    sums = sums.astype(float, copy=False).reshape(-1, n_s, n_o)  # int if no chunk
-    sums[0] += prm.f_min  # the integral of f_min over s in [0, 1]
-    return sums, atoms, s.size
+
+    slow = n_m > n_still
+    n_alpha = 1 + rate + 3 * (mode == "affine" and slow)  # rows weighted by ds
+    # rows weighted by ds / d: the moments of m sech^2 (c1 d) and m sech^2 ddot^2
+    rows = np.empty((n_alpha + 4 * rate, *s.shape))
+    f_row = np.add(t, d, out=rows[0])  # f = d + m (alpha2 - f_min) + f_min, m = 1 if fast
+    if rate:
+        sech = np.multiply(t, t, out=rows[n_alpha])
+        np.subtract(1.0, sech, out=sech)  # dalpha2/dddot = sech^2(ddot)
+    if n_still:  # m = 0
+        np.add(d[:, :n_still], f_min, out=f_row[:, :n_still])
+        if rate:
+            sech[:, :n_still] = 0.0
+    if slow:
+        sp = slice(n_still, n_m)
+        s_m = s[:, sp]
+        seg_m = pair[sp] // n_o
+        vv_c = vv_rev.take(seg_m, axis=1)
+        x2 = s_m * vv_c[0]
+        x2 += vv_c[1]
+        x2 *= s_m
+        x2 += vv_c[2]
+        x2 *= 1.0 / (prm.m_h * prm.m_h)
+        np.maximum(x2, 0.0, out=x2)
+        np.minimum(x2, 1.0, out=x2)  # m = 1 and m' = 0 from m_h on
+        x = np.sqrt(x2)  # |pdot| / m_h
+        m = x2 * M_C5
+        m += M_C3
+        m += M_C4 * x
+        m *= x2
+        m *= x
+        t_m = t[:, sp] - f_min
+        m_1 = 1.0 - m
+        m_1 *= t_m
+        f_row[:, sp] -= m_1
+        if rate:
+            sech[:, sp] *= m
+    f_row *= ch
+    if rate:
+        # fdot without pddot: alpha1' ddot + m sech^2 (acc - ddot^2) / d with the
+        # polynomial acc = |u|^2 - r . pddot_o (+ r . pddot): its integral is a
+        # combination of the moments of m sech^2 / d, made per chunk below
+        np.multiply(ddot, ch, out=rows[1])
+        np.multiply(sech, s, out=rows[n_alpha + 1])
+        np.multiply(rows[n_alpha + 1], s, out=rows[n_alpha + 2])
+        ddot *= ddot
+        np.multiply(sech, ddot, out=rows[-1])
+    if rate and slow:
+        # dm/dpdot . pddot = m'(x) / (m_h |pdot|) pdot . pddot, and m'(x) / x =
+        # M_D x (1 - x)^2: c2 without M_D / m_h^2, times cosh (ds)
+        c2 = np.subtract(x, 1.0, out=rows[2, :, sp] if mode == "affine" else None)
+        c2 *= c2
+        c2 *= x
+        c2 *= t_m
+        c2 *= ch[:, sp]
+    if mode == "affine" and slow:
+        c2_rows = rows[2:5]
+        if n_still:
+            c2_rows[:, :, :n_still] = 0.0
+        c2_rows[:, :, n_m:] = 0.0
+        np.multiply(c2, s_m, out=c2_rows[1, :, sp])
+        np.multiply(c2_rows[1, :, sp], s_m, out=c2_rows[2, :, sp])
+    elif mode == "direct" and slow:
+        va_c = seg_part[n_pair + 6:].take(seg_m, axis=1)
+        va = s_m * va_c[2]
+        va += va_c[1]
+        va *= s_m
+        va += va_c[0]
+        va *= c2
+        va *= M_D / (prm.m_h * prm.m_h)
+        rows[1, :, sp] += va
+
+    sums = _node_weights(prm.nodes, width, n_o) @ rows  # (rows, chunks)
+    weight = lo_hi[1] - lo_hi[0]
+    weight *= b_c  # ds = b cosh(tau) dtau
+    sums[:n_alpha] *= weight
+    if rate:
+        weight /= h_c  # ds / d = dtau / |e|
+        sums[n_alpha:] *= weight
+        acc = acc_c * sums[n_alpha: n_alpha + 3]  # the integral of c1 acc, by its moments
+        sums[1] += np.add.reduce(acc, axis=0)
+        sums[1] -= sums[-1]
+    return sums, pair, seg_cols, n_alpha, s.size
 
 
-_SEG = ("seg_p0", "seg_p1", "seg_v0", "seg_v1")
-_HUM = ("human_p", "human_v", "human_a")
-# Endpoint weights from the per-segment s^k moments (c1: k = 0, 1, 2, then c2): with
-# pddot(s) = (1 - s) a0 + s a1, r(s) = r0 + e s and pdot(s) = v0 + dv s, the rows give the
-# weights of the atoms p0, v0, e, dv for a0, then for a1 (the -po_j part of r0 aside).
-_TO_ATOMS = np.array([
-    [1, -1, 0, 0, 0, 0], [0, 0, 0, 1, -1, 0], [0, 1, -1, 0, 0, 0], [0, 0, 0, 0, 1, -1],
-    [0, 1, 0, 0, 0, 0], [0, 0, 0, 0, 1, 0], [0, 0, 1, 0, 0, 0], [0, 0, 0, 0, 0, 1]], dtype=float)
-_TO_ENDPOINTS = np.array([[1.0, -1.0, 0.0], [0.0, 1.0, 0.0]])  # (1 - s) and s from s^k
+_UNIT = np.array([0.0, 1.0])[:, None, None]
+
+
+@lru_cache(maxsize=16)
+def _node_weights(n: int, width: float, n_o: int) -> np.ndarray:
+    """The Gauss-Legendre weights times chunk_width / 2 (dtau per unit chunk), over n_o."""
+    out = _rule(n, width)[1] * (0.5 * width / n_o)
+    out.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=16)
+def _pair_index(n: int) -> np.ndarray:
+    """0, 1, ..., n - 1 as floats."""
+    out = np.arange(n, dtype=float)
+    out.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=16)
+def _half_index(n: int) -> np.ndarray:
+    """1/2, 3/2, ..., n - 1/2."""
+    out = np.arange(0.5, n, dtype=float)
+    out.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=16)
+def _row_offsets(n_rows: int, n_p: int) -> np.ndarray:
+    out = n_p * np.arange(n_rows)[:, None]
+    out.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=4)
+def _seg_map(k: int, n_atoms: int) -> np.ndarray:
+    """(atoms' coordinates, inputs' coordinates): from segment rows (p0, p1, v0, v1[, a0,
+    a1] side by side) to the atoms (p0, e, v0, dv[, a0, da]), a coordinate a row."""
+    out = np.kron(_SEG_FROM_INPUT[:n_atoms, :k], np.eye(3))
+    out.flags.writeable = False
+    return out
 
 
 def evaluate_field(
@@ -394,25 +592,44 @@ def evaluate_field(
     the endpoint accelerations: dF-bar/dt = sum(W0 * a0) + sum(W1 * a1) + w.
     """
     prm = _params(m_h, f_min, nodes, chunk_width)
-    seg, hum = _inputs(dict(zip(_SEG, (seg_p0, seg_p1, seg_v0, seg_v1), strict=True)),
-                       dict(zip(_HUM, (human_p, human_v, human_a), strict=True)))
-    sums, atoms, n_nodes = _integrate(seg, hum, prm)
-    n_robots, n_o = seg.shape[1], hum.shape[1]
-    sums *= 1.0 / n_o  # eq. 18
-    per_seg = np.add.reduce(sums, axis=2)  # rows summed over the human points, (rows, n_s)
-    per_robot, w_per_robot = np.add.reduce(per_seg[:2].reshape(2, n_robots, -1), axis=2)
-    # weight of a0 (a1): the sum over j of the integral of (1 - s) (of s) times
-    # c1 (p - po_j) + c2 pdot, from the moments of the rows
-    coef = _TO_ATOMS[:, : per_seg.shape[0] - 2] @ per_seg[2:]
-    weights = np.matmul(coef.reshape(2, 4, -1).transpose(0, 2, 1)[:, :, None], atoms[:, :4])
-    weights = weights.reshape(2, -1, 3)
-    weights -= (_TO_ENDPOINTS @ sums[2:5].reshape(3, -1)).reshape(2, -1, n_o) @ hum[0]
-    weights = weights.reshape(2, *seg.shape[1:])
-    weights.flags.writeable = per_robot.flags.writeable = w_per_robot.flags.writeable = False
+    seg, hum = _inputs((seg_p0, seg_p1, seg_v0, seg_v1), (human_p, human_v, human_a), _SEG)
+    sums, pair, atoms, n_alpha, n_nodes = _integrate(seg, hum, prm, "affine")
+    n_robots, n_links, n_o = seg.shape[0], seg.shape[1], hum.shape[1]
+    n_s, n_p = n_robots * n_links, n_robots * n_links * n_o
+    n_rows = sums.shape[0] - 1  # the 1/d part of the rate is in row 1
+    index = pair + _row_offsets(n_rows, n_p)
+    per_pair = np.bincount(index.ravel(), sums[:-1].ravel(), minlength=n_rows * n_p)
+    f_w = per_pair[: 2 * n_p].reshape(2, n_robots, -1).sum(axis=2)  # F-bar_i, w_i
+    total = f_w.sum(axis=1)
+    # the moments summed over the human points j, plain and times po_j
+    hum_w = np.empty((4, n_o))
+    hum_w[0], hum_w[1:] = 1.0, hum[:3]
+    moments = per_pair[2 * n_p:].reshape(-1, n_o) @ hum_w.T
+    # weights of a0 (a1): the sums over j of the integrals of (1 - s) (of s) times
+    # c1 (p - po_j) + c2 pdot, with p - po_j = (p0 - po_j) + e s and pdot = v0 + dv s
+    if n_alpha > 2:  # c2 rows first
+        coef = (_TO_ATOMS_C2 @ moments.reshape(6, -1)).reshape(2, 4, n_s, 4)
+        coef[:, 2:] *= M_D / (m_h * m_h)
+    else:
+        coef = (_TO_ATOMS_C1 @ moments.reshape(3, -1)).reshape(2, 2, n_s, 4)
+    atom = atoms[: 3 * coef.shape[1]].reshape(-1, 3, n_s)
+    weights = np.einsum("was,axs->wsx", coef[:, :, :, 0], atom)
+    weights -= coef[:, 0, :, 1:]
+    weights = weights.reshape(2, n_robots, n_links, 3)
+    weights.flags.writeable = f_w.flags.writeable = False
     return FieldEvaluation(
-        value=float(per_robot.sum()), per_robot=per_robot, W0=weights[0], W1=weights[1],
-        w=float(w_per_robot.sum()), w_per_robot=w_per_robot, params=prm, n_nodes=n_nodes,
+        value=float(total[0]), per_robot=f_w[0], W0=weights[0], W1=weights[1],
+        w=float(total[1]), w_per_robot=f_w[1], params=prm, n_nodes=n_nodes,
     )
+
+
+# coef = _TO_ATOMS @ moments of (c2 then) c1 (s^0, s^1, s^2): the weights in W0, then W1,
+# of the atoms p0, e (then v0, dv): (1 - s)(r0 + e s) = r0 (1 - s) + e (s - s^2) and
+# s (r0 + e s) = r0 s + e s^2, the same for (v0 + dv s) with c2
+_TO_ATOMS_C1 = np.array([[1, -1, 0], [0, 1, -1], [0, 1, 0], [0, 0, 1]], dtype=float)
+_TO_ATOMS_C2 = np.zeros((8, 6))
+_TO_ATOMS_C2[[0, 1, 4, 5], 3:] = _TO_ATOMS_C1
+_TO_ATOMS_C2[[2, 3, 6, 7], :3] = _TO_ATOMS_C1
 
 
 def safety_field(
@@ -422,10 +639,10 @@ def safety_field(
     nodes: int = NODES_DEFAULT, chunk_width: float = CHUNK_WIDTH_DEFAULT,
 ) -> float:
     """F-bar (eq. 19); evaluate_field(...).per_robot holds the F-bar_i of eq. 18."""
-    return evaluate_field(
-        seg_p0, seg_p1, seg_v0, seg_v1, human_p, human_v, np.zeros(np.shape(human_p)),
-        m_h=m_h, f_min=f_min, nodes=nodes, chunk_width=chunk_width,
-    ).value
+    prm = _params(m_h, f_min, nodes, chunk_width)
+    seg, hum = _inputs((seg_p0, seg_p1, seg_v0, seg_v1),
+                       (human_p, human_v, np.zeros(np.shape(human_p))), _SEG)
+    return float(_integrate(seg, hum, prm, "value")[0][0].sum())
 
 
 def safety_field_affine(
@@ -454,10 +671,6 @@ def safety_field_rate(
     Equals evaluate_field(...).rate(seg_a0, seg_a1), computed without the affine folding.
     """
     prm = _params(m_h, f_min, nodes, chunk_width)
-    seg, hum = _inputs(
-        dict(zip((*_SEG, "seg_a0", "seg_a1"),
-                 (seg_p0, seg_p1, seg_v0, seg_v1, seg_a0, seg_a1), strict=True)),
-        dict(zip(_HUM, (human_p, human_v, human_a), strict=True)),
-    )
-    sums, _, _ = _integrate(seg, hum, prm)
-    return float(sums[1].sum() / hum.shape[1])
+    seg, hum = _inputs((seg_p0, seg_p1, seg_v0, seg_v1, seg_a0, seg_a1),
+                       (human_p, human_v, human_a), _SEG_ACC)
+    return float(_integrate(seg, hum, prm, "direct")[0][1].sum())

@@ -275,6 +275,31 @@ def test_affine_form_reproduces_the_direct_rate():
 # ---------------------------------------------------------------- features and closed forms
 
 
+@pytest.mark.parametrize(("v0", "v1"), [
+    ((0.15, 0.0, 0.0), (0.0, 0.15, 0.0)),  # fast all along, v0.v1 = 0 below m_h^2
+    ((0.3, 0.0, 0.0), (-0.3, 0.01, 0.0)),  # dips to 0.005 m/s mid-segment
+    ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),  # still
+])
+def test_speed_pieces_with_fast_slow_and_still_robots_together(v0, v1):
+    """One segment of each kind (the parametrised one, always fast, always still) and
+    a human point near each: every F_{i,l,j} and its rate as the scalar reference."""
+    rng = np.random.default_rng(21)
+    p0 = np.array([[[0.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]], [[0.0, 2.0, 0.0]]])
+    p1 = p0 + np.array([0.8, 0.0, 0.0])
+    vel0 = np.array([[v0], [[0.5, 0.3, 0.0]], [[0.0, 0.0, 0.0]]])
+    vel1 = np.array([[v1], [[0.4, -0.2, 0.1]], [[0.0, 0.0, 0.0]]])
+    a0, a1 = rng.normal(size=(3, 1, 3)), rng.normal(size=(3, 1, 3))
+    a0[2] = a1[2] = 0.0
+    hp = np.array([[0.4, 0.1, 0.2], [0.3, 1.05, -0.1], [0.7, 2.2, 0.0]])
+    hv, ha = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+    cfg = (p0, p1, vel0, vel1, a0, a1, hp, hv, ha)
+    ev = evaluation(cfg)
+    np.testing.assert_allclose(ev.per_robot, ref_field(cfg), rtol=1e-6)
+    assert ev.rate(a0, a1) == pytest.approx(ref_field(cfg, 1).sum(), rel=1e-6)
+    assert safety_field_rate(*rate_args(cfg)) == pytest.approx(ev.rate(a0, a1), rel=1e-10)
+    assert not ev.W0[2].any() and not ev.W1[2].any()
+
+
 def test_still_robots_feature_f1():
     """F.1: still robot points have local index f = d + f_min >= f_min, so F-bar is at
     least N L f_min, and the robots' accelerations do not enter the rate (m = m' = 0)."""
