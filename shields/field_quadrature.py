@@ -1,0 +1,428 @@
+"""Quadrature of the safety field's integrals (the machinery behind shields.field).
+
+Gauss-Legendre chunks in tau, s = s* + (h/|e|) sinh(tau), over every robot segment x
+human point pair, the speed pieces around m_h, and the bilinear pair coefficients:
+see the shields.field module docstring for the method and its cost. Private: the
+public API is shields.field.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from shields.field import FieldParams
+
+D_EPS = 1e-9  # m, floor on point-to-line distances and on segment lengths
+
+# m(x) = x^3 (M_C3 + M_C4 x + M_C5 x^2) for x = |pdot| / m_h <= 1, and 1 above (eq. 15,
+# the paper's 0 is a typo); m'(x) = M_D x^2 (1 - x)^2.
+M_C3, M_C4, M_C5, M_D = 10.0, -15.0, 6.0, 30.0
+STILL_FRACTION = 1e-4  # |pdot| / m_h below which a whole segment counts as still
+_MAX_LEVELS = 7  # grading k < 7: beyond c sinh(6 width) the near-singularity is negligible
+
+# Pair coefficients are bilinear in the segment atoms (p0, e = p1 - p0, v0, dv = v1 - v0,
+# a0, da = a1 - a0) and the human atoms (po, vo, ao), with r0 = p0 - po and u0 = v0 - vo.
+# Each polynomial in s is given by its s^0, s^1, s^2 coefficients.
+_SEG_ATOMS, _HUM_ATOMS = ("p0", "e", "v0", "dv", "a0", "da"), ("po", "vo", "ao")
+_SEG_FROM_INPUT = np.array([  # the atoms from the inputs (p0, p1, v0, v1, a0, a1)
+    [1, 0, 0, 0, 0, 0], [-1, 1, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0],
+    [0, 0, -1, 1, 0, 0], [0, 0, 0, 0, 1, 0], [0, 0, 0, 0, -1, 1]], dtype=float)
+_COMBOS = {"r0": {"p0": 1.0, "po": -1.0}, "u0": {"v0": 1.0, "vo": -1.0}}
+
+
+class _Bilinear:
+    """Coefficients that are bilinear forms in the segment and the human atoms.
+
+    A pair column (n_s, n_o) is a segment part (from the segment's own dot products) +
+    a cross part (one matrix product over the atoms' coordinates) + a human part; a
+    segment column (n_s,) has the segment part only. ``evaluate`` gives both."""
+
+    def __init__(self, pair_specs: tuple[str, ...], seg_specs: tuple[str, ...],
+                 n_seg: int) -> None:
+        seg, hum = _SEG_ATOMS[:n_seg], _HUM_ATOMS
+        specs = (*pair_specs, *seg_specs)
+        n = len(specs)
+        seg_seg = np.zeros((n, n_seg, n_seg))
+        cross = np.zeros((n, n_seg, len(hum)))
+        hum_hum = np.zeros((n, len(hum), len(hum)))
+        for q, spec in enumerate(specs):
+            for term in filter(None, spec.replace(" - ", " + -1 ").split(" + ")):
+                *factor, dot = term.split()
+                x, y = (_COMBOS.get(v, {v: 1.0}) for v in dot.split("."))
+                for a, b in ((a, b) for a in x for b in y):
+                    c = x[a] * y[b] * (float(factor[0]) if factor else 1.0)
+                    a, b = (b, a) if a in hum and b in seg else (a, b)  # segment atom first
+                    if a in hum:
+                        i, j = sorted((hum.index(a), hum.index(b)))
+                        hum_hum[q, i, j] += c
+                    elif b in hum:
+                        cross[q, seg.index(a), hum.index(b)] += c
+                    else:
+                        i, j = sorted((seg.index(a), seg.index(b)))
+                        seg_seg[q, i, j] += c
+        n_pair = len(pair_specs)
+        if cross[n_pair:].any() or hum_hum[n_pair:].any():
+            raise ValueError("a segment column depends on the human")
+        self.n_pair, self.n_seg = n_pair, n_seg
+        # products of coordinates (x_a x_b for each used atom pair (a, b) and axis), and
+        # a matrix that sums them over the axes with the coefficients
+        self.seg_idx, self.seg_coef = self._products(seg_seg, n_seg)
+        self.hum_idx, self.hum_coef = self._products(hum_hum[:n_pair], len(hum))
+        self.cross = cross[:n_pair].reshape(-1, len(hum))  # (column, seg atom) x human atom
+
+    @staticmethod
+    def _products(coef: np.ndarray, n_atoms: int) -> tuple[np.ndarray, np.ndarray]:
+        used = np.argwhere(coef.any(axis=0))  # atom pairs (a <= b)
+        idx = np.concatenate([(3 * used[:, k:k + 1] + np.arange(3)).ravel() for k in (0, 1)])
+        mat = np.repeat(coef[:, used[:, 0], used[:, 1]], 3, axis=1)  # (columns, used * 3)
+        idx.flags.writeable = mat.flags.writeable = False
+        return idx, mat
+
+    def evaluate(self, seg_cols: np.ndarray, hum: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """seg_cols (n_seg * 3, n_s) and hum (9, n_o), the atoms' coordinates a row each
+        -> pair columns (n_pair, n_s, n_o) and segment parts of all columns (n, n_s)."""
+        n_o = hum.shape[1]
+        # k[q, (a, x), j] = sum_b cross[q, a, b] hum[(b, x), j]
+        k = (self.cross @ hum.reshape(3, -1)).reshape(self.n_pair, -1, n_o)
+        out = np.matmul(seg_cols.T, k)
+        half = self.hum_idx.size // 2
+        prod = hum.take(self.hum_idx, axis=0)
+        out += (self.hum_coef @ (prod[:half] * prod[half:]))[:, None, :]
+        half = self.seg_idx.size // 2
+        prod = seg_cols.take(self.seg_idx, axis=0)
+        seg_part = self.seg_coef @ (prod[:half] * prod[half:])
+        out += seg_part[: self.n_pair, :, None]
+        return out, seg_part
+
+
+# Pair columns, in this order: s* (room for it, see _integrate), h (first |p0 - po|^2),
+# b (first -(p0 - po).e), the polynomials rho = (p - p_o).(pdot - pdot_o) and
+# acc = |pdot - pdot_o|^2 - (p - p_o).pddot_o (+ (p - p_o).pddot for the direct rate).
+# Segment columns: |e|^2, the coefficients of |pdot|^2 = vv0 + vv1 s + vv2 s^2 (as vv2,
+# vv1, vv0 = v0.v0), then v0.v1, v1.v1, and for the direct rate those of pdot.pddot.
+_PAIR = ("", "r0.r0", "-1 r0.e", "r0.u0", "r0.dv + e.u0", "e.dv")
+_ACC = ("u0.u0 - r0.ao", "2 u0.dv - e.ao", "dv.dv")
+_ACC_DIRECT = ("u0.u0 - r0.ao + r0.a0", "2 u0.dv - e.ao + r0.da + e.a0", "dv.dv + e.da")
+_SEG_COLS = ("e.e", "dv.dv", "2 v0.dv", "v0.v0", "v0.v0 + v0.dv", "v0.v0 + 2 v0.dv + dv.dv")
+_VA = ("v0.a0", "v0.da + dv.a0", "dv.da")
+_TABLES = {
+    "value": _Bilinear(_PAIR, _SEG_COLS, 4),
+    "affine": _Bilinear((*_PAIR, *_ACC), _SEG_COLS, 4),
+    "direct": _Bilinear((*_PAIR, *_ACC_DIRECT), (*_SEG_COLS, *_VA), 6),
+}
+
+
+@lru_cache(maxsize=8)
+def _rule(n: int, width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes as a map from chunk ends (lo, hi) to tau, their weights, and
+    the speed grading -+ sinh(k width), k = 0 .. _MAX_LEVELS - 1, sorted (see _pieces)."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    ends = 0.5 * width * np.column_stack([1.0 - x, 1.0 + x])
+    sinh_k = np.sinh(width * np.arange(1, _MAX_LEVELS))
+    grading = np.concatenate([-sinh_k[::-1], [0.0], sinh_k])[:, None]
+    for a in (ends, w, grading):
+        a.flags.writeable = False
+    return ends, w, grading
+
+
+def _pieces(vv: np.ndarray, v1v1: np.ndarray, m_h: float, grading: np.ndarray) -> tuple | None:
+    """Speed pieces of the segments: (segment, s_lo, s_hi) of each piece, the still ones
+    (|pdot| = 0, so m = m' = 0) first, then the slow ones (|pdot| < m_h, where m < 1),
+    and their numbers; None if every segment is one piece faster than m_h.
+    vv (3, n_s): |pdot(s)|^2 = vv0 + vv1 s + vv2 s^2; v1v1 (n_s,): |pdot(1)|^2.
+
+    Breakpoints: the crossings s_v -+ g of |pdot| = m_h, where m is only C2, and, in
+    between, s_v -+ c sinh(k width), k = 1, ..., with s_v the slowest point and
+    c = v_min / |dv|: |pdot(s)| = |dv| sqrt(c^2 + (s - s_v)^2) is nearly singular at
+    s_v +- i c, and this grading (as tau does for d) keeps each piece clear of it.
+    Breakpoints outside [0, 1] collapse onto 0 or 1 (empty pieces, dropped). A piece
+    lies on one side of m_h: the first and the last are fast, the others slow.
+    """
+    m2 = m_h * m_h
+    v0, v1, v2 = vv
+    n_s = v0.size
+    top = np.maximum(v0, v1v1)  # the largest |pdot|^2 on [0, 1] (it is convex in s)
+    # kind of a whole segment: 0 still, 1 slow all along (all but still: there m <=
+    # M_C3 x^3 and m' <= M_D x^2 with x < STILL_FRACTION, far below the quadrature
+    # tolerance, so grading around its slowest point buys nothing), 2 otherwise
+    whole = np.subtract(2, top <= (STILL_FRACTION * m_h) ** 2, dtype=np.int8)
+    whole -= top == 0.0
+    a = np.maximum(v2, D_EPS * D_EPS)  # (1e-9 m/s)^2: constant speed below
+    s_v = v1 / a
+    s_v *= -0.5
+    v_min2 = v1 * s_v
+    v_min2 *= 0.5
+    v_min2 += v0
+    np.maximum(v_min2, 0.0, out=v_min2)
+    gap = np.minimum(v_min2, m2)
+    np.subtract(m2, gap, out=gap)
+    gap /= a
+    np.sqrt(gap, out=gap)
+    # the speed goes below m_h on (0, 1): slow between the crossings s_v -+ gap
+    dips = np.abs(s_v - 0.5) < gap + 0.5
+    dips &= gap > 0.0
+    dips &= whole == 2
+    if np.count_nonzero(dips):
+        c = v_min2 / a
+        np.sqrt(c, out=c)
+        n_b = grading.shape[0] + 4
+        breaks = np.empty((n_b, n_s))
+        breaks[0], breaks[-1] = 0.0, 1.0
+        offsets = breaks[1:-1]
+        grade = offsets[1:-1]
+        np.multiply(c, grading, out=grade)
+        np.minimum(grade, gap, out=grade)
+        offsets[0] = np.negative(gap, out=c)
+        np.maximum(grade, c, out=grade)
+        offsets[-1] = gap
+        offsets += s_v
+        offsets *= dips
+        np.maximum(offsets, 0.0, out=offsets)
+        np.minimum(offsets, 1.0, out=offsets)
+        nonempty = np.flatnonzero(breaks[1:] > breaks[:-1])  # over (piece, segment)
+        kinds = np.ones((n_b - 1, n_s), dtype=np.int8)
+        kinds[0], kinds[-1] = 2, whole
+        kind = kinds.ravel().take(nonempty)
+        seg = nonempty % n_s
+        s_lo, s_hi = breaks[:-1].ravel().take(nonempty), breaks[1:].ravel().take(nonempty)
+    else:
+        if np.count_nonzero(whole == 2) == n_s:
+            return None
+        kind, seg, s_lo, s_hi = whole, np.arange(n_s), np.zeros(n_s), np.ones(n_s)
+    counts = np.bincount(kind, minlength=3)
+    order = np.argsort(kind, kind="stable")
+    return (seg.take(order), s_lo.take(order), s_hi.take(order),
+            int(counts[0]), int(counts[0] + counts[1]))
+
+
+def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) -> tuple:
+    """Chunk sums of the field's integrands, for seg (N, L, 3 k): p0, p1, v0, v1 and, for
+    the direct rate, a0, a1, side by side; hum (9, n_o): positions, velocities,
+    accelerations, one coordinate a row (centred in place). Returns (rows, pair of each
+    chunk, segment atoms (p0, e, v0, dv, ...) (3 atoms, n_s), number of c2 rows + 2,
+    node count).
+
+    Rows, each summed over a chunk's nodes, times the chunk's weight and over n_o, so
+    that their sum over a pair's chunks is its share of eq. 18 (the integral over s in
+    [0, 1], over n_o): f (eq. 16); fdot without the robot acceleration (the full fdot
+    for mode "direct"); for mode "affine" and only if some piece is slower than m_h, the
+    moments of s^k (k = 0, 1, 2) of c2 = (alpha2 - f_min) m'(x) / (m_h |pdot|), weight
+    of pdot . pddot (without the factor M_D / m_h^2); then those of c1 = m sech^2(ddot)
+    / d, weight of (p - p_o) . pddot (eq. 20); and last the integral of c1 ddot^2 (used
+    in the second row). Mode "value": the first row only.
+    """
+    tab_def = _TABLES[mode]
+    n_s, n_o = seg.shape[0] * seg.shape[1], hum.shape[1]
+    n_p, width, f_min = n_s * n_o, prm.chunk_width, prm.f_min
+    # positions relative to the first human point: the field is translation invariant,
+    # and this limits cancellation in the dot products
+    centre = hum[:3, :1].copy()
+    hum[:3] -= centre
+    seg_cols = _seg_map(seg.shape[2] // 3, tab_def.n_seg) @ seg.reshape(n_s, -1).T
+    seg_cols[:3] -= centre
+    tab, seg_part = tab_def.evaluate(seg_cols, hum)  # (pair columns, n_s, n_o), (cols, n_s)
+    n_pair = tab_def.n_pair
+    ee, vv_rev = seg_part[n_pair], seg_part[n_pair + 1: n_pair + 4]  # vv2, vv1, vv0
+    bern = seg_part[n_pair + 3: n_pair + 6]  # v0.v0, v0.v1, v1.v1
+    rate = mode != "value"
+
+    inv_len2 = np.maximum(ee, D_EPS * D_EPS)
+    np.divide(1.0, inv_len2, out=inv_len2)  # 1 / |e|^2
+    inv_len = np.sqrt(inv_len2)
+    inv_len2 *= ee > D_EPS * D_EPS  # shorter segments count as points: s* = 0
+    s_star, h, b = tab[0], tab[1], tab[2]  # filled in place
+    np.multiply(b, inv_len2[:, None], out=s_star)  # s* = -(p0 - po).e / |e|^2
+    b *= s_star
+    h -= b  # the squared distance to the segment's line
+    np.maximum(h, D_EPS * D_EPS, out=h)
+    np.sqrt(h, out=h)
+    np.multiply(h, inv_len[:, None], out=b)  # s = s* + b sinh(tau)
+    ends_tau, wq, grading = _rule(prm.nodes, width)
+    # |pdot|^2 = (1 - s)^2 v0.v0 + 2 s (1 - s) v0.v1 + s^2 v1.v1 >= min(v0.v0, v0.v1,
+    # v1.v1) on [0, 1]: if that is m_h^2 or more, no point is slow
+    fast = np.minimum.reduce(bern, axis=None) >= prm.m_h * prm.m_h
+    pieces = None if fast else _pieces(vv_rev[::-1], bern[2], prm.m_h, grading)
+
+    # For every piece and human point: tau at the piece's ends in units of chunk_width,
+    # the lower end of its first grid cell (see below) and the pair.
+    if pieces is None:
+        n_still = n_m = 0
+        ends = np.empty((4, n_p))
+        u = ends[:2].reshape(2, n_s, n_o)
+        np.subtract(_UNIT, s_star, out=u)
+        u /= b
+        ends[3] = _pair_index(n_p)
+    else:
+        seg_of, s_lo, s_hi, n_still, n_m = pieces
+        ends = np.empty((4, seg_of.size * n_o))
+        u = ends[:2].reshape(2, -1, n_o)
+        np.subtract(np.array([s_lo, s_hi])[:, :, None], s_star.take(seg_of, axis=0), out=u)
+        u /= b.take(seg_of, axis=0)
+        np.add((n_o * seg_of)[:, None], _pair_index(n_o), out=ends[3].reshape(-1, n_o))
+    np.arcsinh(u, out=u)
+    u *= 1.0 / width
+    # chunks: the pieces [u_a, u_b] cut at the half-integers (grid cells [k -+ 1/2]),
+    # flat and in piece order; rint gives the cells of the ends (at a tie, at worst one
+    # more chunk, of zero width)
+    cell = np.rint(ends[:2])
+    count = cell[1] - cell[0]
+    count += 1.0
+    csum = np.add.accumulate(count)
+    n_chunks = int(csum[-1])
+    np.subtract(cell[1], csum, out=ends[2])  # + chunk index + 1/2: lower end of its cell
+    chunks = ends.repeat(count.astype(np.intp), axis=1)
+    lo_hi, cell = chunks[:2], chunks[2]
+    cell += _half_index(n_chunks)
+    np.maximum(lo_hi[0], cell, out=lo_hi[0])
+    cell += 1.0
+    np.minimum(lo_hi[1], cell, out=lo_hi[1])
+    pair = chunks[3].astype(np.intp)
+    # the chunks of still pieces, then of slow ones: prefixes
+    n_still = int(csum[n_still * n_o - 1]) if n_still else 0
+    n_m = int(csum[n_m * n_o - 1]) if n_m else 0
+
+    # nodes (nodes, chunks): s = s* + b sinh(tau), d = h cosh(tau), ddot = rho / d
+    coef = tab.reshape(tab.shape[0], -1).take(pair, axis=1)
+    s_c, h_c, b_c, rho0, rho1, rho2 = coef[:6]
+    acc_c = coef[6:]
+    tau = ends_tau @ lo_hi
+    sh, ch = np.sinh(tau), np.cosh(tau, out=tau)
+    s = sh * b_c
+    s += s_c
+    d = ch * h_c
+    ddot = s * rho2  # Horner
+    ddot += rho1
+    ddot *= s
+    ddot += rho0
+    ddot /= d
+    t = np.tanh(ddot)
+
+    slow = n_m > n_still
+    n_alpha = 1 + rate + 3 * (mode == "affine" and slow)  # rows weighted by ds
+    # rows weighted by ds / d: the moments of m sech^2 (c1 d) and m sech^2 ddot^2
+    rows = np.empty((n_alpha + 4 * rate, *s.shape))
+    f_row = np.add(t, d, out=rows[0])  # f = d + m (alpha2 - f_min) + f_min, m = 1 if fast
+    if rate:
+        sech = np.multiply(t, t, out=rows[n_alpha])
+        np.subtract(1.0, sech, out=sech)  # dalpha2/dddot = sech^2(ddot)
+    if n_still:  # m = 0
+        np.add(d[:, :n_still], f_min, out=f_row[:, :n_still])
+        if rate:
+            sech[:, :n_still] = 0.0
+    if slow:
+        sp = slice(n_still, n_m)
+        s_m = s[:, sp]
+        seg_m = pair[sp] // n_o
+        vv_c = vv_rev.take(seg_m, axis=1)
+        x2 = s_m * vv_c[0]
+        x2 += vv_c[1]
+        x2 *= s_m
+        x2 += vv_c[2]
+        x2 *= 1.0 / (prm.m_h * prm.m_h)
+        np.maximum(x2, 0.0, out=x2)
+        np.minimum(x2, 1.0, out=x2)  # m = 1 and m' = 0 from m_h on
+        x = np.sqrt(x2)  # |pdot| / m_h
+        m = x2 * M_C5
+        m += M_C3
+        m += M_C4 * x
+        m *= x2
+        m *= x
+        t_m = t[:, sp] - f_min
+        m_1 = 1.0 - m
+        m_1 *= t_m
+        f_row[:, sp] -= m_1
+        if rate:
+            sech[:, sp] *= m
+    f_row *= ch
+    if rate:
+        # fdot without pddot: alpha1' ddot + m sech^2 (acc - ddot^2) / d with the
+        # polynomial acc = |u|^2 - r . pddot_o (+ r . pddot): its integral is a
+        # combination of the moments of m sech^2 / d, made per chunk below
+        np.multiply(ddot, ch, out=rows[1])
+        np.multiply(sech, s, out=rows[n_alpha + 1])
+        np.multiply(rows[n_alpha + 1], s, out=rows[n_alpha + 2])
+        ddot *= ddot
+        np.multiply(sech, ddot, out=rows[-1])
+    if rate and slow:
+        # dm/dpdot . pddot = m'(x) / (m_h |pdot|) pdot . pddot, and m'(x) / x =
+        # M_D x (1 - x)^2: c2 without M_D / m_h^2, times cosh (ds)
+        c2 = np.subtract(x, 1.0, out=rows[2, :, sp] if mode == "affine" else None)
+        c2 *= c2
+        c2 *= x
+        c2 *= t_m
+        c2 *= ch[:, sp]
+    if mode == "affine" and slow:
+        c2_rows = rows[2:5]
+        if n_still:
+            c2_rows[:, :, :n_still] = 0.0
+        c2_rows[:, :, n_m:] = 0.0
+        np.multiply(c2, s_m, out=c2_rows[1, :, sp])
+        np.multiply(c2_rows[1, :, sp], s_m, out=c2_rows[2, :, sp])
+    elif mode == "direct" and slow:
+        va_c = seg_part[n_pair + 6:].take(seg_m, axis=1)
+        va = s_m * va_c[2]
+        va += va_c[1]
+        va *= s_m
+        va += va_c[0]
+        va *= c2
+        va *= M_D / (prm.m_h * prm.m_h)
+        rows[1, :, sp] += va
+
+    sums = _node_weights(prm.nodes, width, n_o) @ rows  # (rows, chunks)
+    weight = lo_hi[1] - lo_hi[0]
+    weight *= b_c  # ds = b cosh(tau) dtau
+    sums[:n_alpha] *= weight
+    if rate:
+        weight /= h_c  # ds / d = dtau / |e|
+        sums[n_alpha:] *= weight
+        acc = acc_c * sums[n_alpha: n_alpha + 3]  # the integral of c1 acc, by its moments
+        sums[1] += np.add.reduce(acc, axis=0)
+        sums[1] -= sums[-1]
+    return sums, pair, seg_cols, n_alpha, s.size
+
+
+_UNIT = np.array([0.0, 1.0])[:, None, None]
+
+
+@lru_cache(maxsize=16)
+def _node_weights(n: int, width: float, n_o: int) -> np.ndarray:
+    """The Gauss-Legendre weights times chunk_width / 2 (dtau per unit chunk), over n_o."""
+    out = _rule(n, width)[1] * (0.5 * width / n_o)
+    out.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=16)
+def _pair_index(n: int) -> np.ndarray:
+    """0, 1, ..., n - 1 as floats."""
+    out = np.arange(n, dtype=float)
+    out.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=16)
+def _half_index(n: int) -> np.ndarray:
+    """1/2, 3/2, ..., n - 1/2."""
+    out = np.arange(0.5, n, dtype=float)
+    out.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=16)
+def _row_offsets(n_rows: int, n_p: int) -> np.ndarray:
+    out = n_p * np.arange(n_rows)[:, None]
+    out.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=4)
+def _seg_map(k: int, n_atoms: int) -> np.ndarray:
+    """(atoms' coordinates, inputs' coordinates): from segment rows (p0, p1, v0, v1[, a0,
+    a1] side by side) to the atoms (p0, e, v0, dv[, a0, da]), a coordinate a row."""
+    out = np.kron(_SEG_FROM_INPUT[:n_atoms, :k], np.eye(3))
+    out.flags.writeable = False
+    return out
