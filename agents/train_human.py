@@ -35,6 +35,7 @@ import numpy as np
 from agents.errors import InputError
 from agents.policies import PaperController
 from hri_envs import cooperative_transport_v0 as ct
+from hri_envs.cell import WorkCell
 
 HUMAN_MODEL_FILE = "human_model.zip"
 #: 15 s at the default 10 Hz policy rate: the default plan's first transport
@@ -43,6 +44,11 @@ DEFAULT_MAX_CYCLES = 150
 DEFAULT_N_STEPS = 512  # PPO rollout length (capped by the number of training steps)
 DEFAULT_BATCH_SIZE = 64
 MIN_N_STEPS = 8
+# The learned human starts where the scripted one waits, at BS1 beside the first
+# transport's path (the scripted one walks there from the north of the cell by t = 11 s);
+# the scripted baseline keeps its whole schedule.
+_BS1 = WorkCell().station("BS1")
+LEARNED_HUMAN_START: list[tuple[float, float, float]] = [(0.0, float(_BS1[0]), float(_BS1[1]))]
 ENV_DEFAULTS: dict[str, Any] = {"terminate_on_contact": False}
 
 
@@ -72,7 +78,7 @@ class HumanAdversaryEnv(gym.Env):
         max_cycles: int = DEFAULT_MAX_CYCLES,
         env_kwargs: dict[str, Any] | None = None,
     ) -> None:
-        kwargs = {**ENV_DEFAULTS, **(env_kwargs or {})}
+        kwargs = {**ENV_DEFAULTS, "human_schedule": LEARNED_HUMAN_START, **(env_kwargs or {})}
         for key in ("human", "human_reward", "max_cycles"):
             if key in kwargs:
                 raise InputError(f"env_kwargs may not set {key!r}: it is fixed or an argument")
@@ -265,7 +271,8 @@ def evaluate_against_human(
 
     team = robot_policy if robot_policy is not None else PaperController()
     human = None if human_model is None else load_human(human_model)
-    kwargs = {**ENV_DEFAULTS, **(env_kwargs or {})}
+    start = {} if human is None else {"human_schedule": LEARNED_HUMAN_START}
+    kwargs = {**ENV_DEFAULTS, **start, **(env_kwargs or {})}
     penv = ct.parallel_env(
         human="scripted" if human is None else "agent", max_cycles=max_cycles, **kwargs
     )
