@@ -65,8 +65,9 @@ def test_bad_inputs(tmp_path):
 
 @pytest.mark.slow
 def test_a_longer_training_lowers_the_field(tmp_path):
-    """A few thousand steps: the learned human drives F-bar lower than the scripted one
-    (measured with 3072 steps: min 34.3 vs 39.6, about 7 minutes on a shared core)."""
+    """A few thousand steps: the learned human (from BS1) drives F-bar lower than the
+    scripted one (3072 steps, about 5 minutes on a shared core: min 69.3 vs 70.0, mean
+    121.2 vs 129.5 against the shielded robots)."""
     start = evaluate_against_human(None, shield=True)
     result = train_human(4096, tmp_path, seed=0, shield=True)
     learned = evaluate_against_human(result.model_path, shield=True)
