@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from agents.windows import time_windows  # noqa: E402
+from agents.windows import C_DOT_SLOW_TOL, slowdown_windows  # noqa: E402
 
 DPI = 130
 WIDTH_IN = 8.0
@@ -33,7 +33,6 @@ SLOWDOWN_COLOR = "0.88"
 ROBOT_COLORS = ("tab:blue", "tab:green", "tab:purple")
 # F-bar grows without bound as the human walks away; show up to this multiple of F-bar_min.
 FIELD_YMAX_FACTOR = 3.0
-C_DOT_SLOW = 1.0 - 1e-3  # shade where the shield slows the task (agents.rollout.C_DOT_SLOW_TOL)
 BASE_JOINTS = ("base_x", "base_y")
 WINDOW_PAD_S = 1.0  # look for an encounter's minimum this far around the slow-down
 
@@ -67,17 +66,12 @@ def _save(fig: Figure, path: Path) -> Path:
 
 def _shade_slowdowns(ax: Axes, t: np.ndarray, c_dot: np.ndarray, label: str | None) -> None:
     """Grey bands where c_dot < 1 (the shield slows the task)."""
-    slow = c_dot < C_DOT_SLOW
+    slow = c_dot < 1.0 - C_DOT_SLOW_TOL
     if slow.any():
         ax.fill_between(
             t, 0, 1, where=slow, color=SLOWDOWN_COLOR, transform=ax.get_xaxis_transform(),
             linewidth=0, label=label, zorder=0,
         )
-
-
-def slowdown_windows(t: np.ndarray, c_dot: np.ndarray) -> list[tuple[float, float]]:
-    """(start, end) times of each stretch with c_dot < 1 (close stretches merged)."""
-    return time_windows(t, c_dot < C_DOT_SLOW)
 
 
 def _annotate_minimum(

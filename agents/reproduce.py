@@ -44,7 +44,7 @@ from agents.rollout import (
     rollout,
 )
 from agents.tables import fmt, format_table
-from agents.windows import time_windows
+from agents.windows import slowdown_windows, time_windows
 
 CONTROL_HZ = 100.0  # the env's default control rate; the policy runs at it here
 SCENARIO_TIME_CAP_S = 150.0  # the env's default truncation: the "until complete" safety net
@@ -183,7 +183,7 @@ class RunResult:
 
     def slowdown_windows(self) -> list[tuple[float, float]]:
         """(start, end) of the stretches with c_dot < 1."""
-        return time_windows(self.column("t"), self.column("c_dot") < 1.0 - C_DOT_SLOW_TOL)
+        return slowdown_windows(self.column("t"), self.column("c_dot"))
 
     def at_field_min(self) -> np.ndarray:
         """Per tick: F-bar within AT_FIELD_MIN_FRACTION of F-bar_min (below it included)."""

@@ -21,12 +21,10 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
+from agents.windows import C_DOT_SLOW_TOL
 from shields.filter import STATUSES
 from shields.state import ShieldState
 
-# c_dot counts as "slowed down" below 1 - C_DOT_SLOW_TOL: after a slow-down the
-# paper's controller brings c_dot back to 1 exponentially, never exactly.
-C_DOT_SLOW_TOL = 1e-3
 NO_SHIELD_STATUS = "none"
 
 

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+# c_dot counts as "slowed down" below 1 - C_DOT_SLOW_TOL: after a slow-down the paper's
+# controller brings c_dot back to 1 exponentially, never exactly. agents.rollout's metric,
+# the plots' shading and the reproduction's windows all use it.
+C_DOT_SLOW_TOL = 1e-3
 # Stretches closer than this are one window (a c_dot that touches 1 for a tick
 # inside one encounter is still one slow-down).
 MERGE_GAP_S = 0.5
@@ -23,3 +27,8 @@ def time_windows(t: np.ndarray, mask: np.ndarray,
         else:
             windows.append((start, end))
     return windows
+
+
+def slowdown_windows(t: np.ndarray, c_dot: np.ndarray) -> list[tuple[float, float]]:
+    """(start, end) times of the stretches with c_dot < 1 - C_DOT_SLOW_TOL."""
+    return time_windows(t, np.asarray(c_dot) < 1.0 - C_DOT_SLOW_TOL)
