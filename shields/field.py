@@ -44,7 +44,7 @@ from functools import lru_cache
 import numpy as np
 
 from shields.errors import ShieldConfigError
-from shields.field_quadrature import D_EPS, M_D, _integrate, _row_offsets  # noqa: F401
+from shields.field_quadrature import D_EPS, M_D, _integrate, _pair_sums  # noqa: F401
 
 M_H_DEFAULT = 0.1  # m/s, speed from which a robot point counts as moving (Sec. VI)
 F_MIN_DEFAULT = 0.1  # local safety of a still robot point (Sec. VI)
@@ -186,15 +186,14 @@ def evaluate_field(
     sums, pair, atoms, n_alpha, n_nodes = _integrate(seg, hum, prm, "affine")
     n_robots, n_links, n_o = seg.shape[0], seg.shape[1], hum.shape[1]
     n_s, n_p = n_robots * n_links, n_robots * n_links * n_o
-    n_rows = sums.shape[0] - 1  # the 1/d part of the rate is in row 1
-    index = pair + _row_offsets(n_rows, n_p)
-    per_pair = np.bincount(index.ravel(), sums[:-1].ravel(), minlength=n_rows * n_p)
-    f_w = per_pair[: 2 * n_p].reshape(2, n_robots, -1).sum(axis=2)  # F-bar_i, w_i
+    # the last row (the 1/d part of the rate) is in row 1
+    per_pair = _pair_sums(sums[:-1], pair, n_p)
+    f_w = per_pair[:2].reshape(2, n_robots, -1).sum(axis=2)  # F-bar_i, w_i
     total = f_w.sum(axis=1)
     # the moments summed over the human points j, plain and times po_j
     hum_w = np.empty((4, n_o))
     hum_w[0], hum_w[1:] = 1.0, hum[:3]
-    moments = per_pair[2 * n_p:].reshape(-1, n_o) @ hum_w.T
+    moments = per_pair[2:].reshape(-1, n_o) @ hum_w.T
     # weights of a0 (a1): the sums over j of the integrals of (1 - s) (of s) times
     # c1 (p - po_j) + c2 pdot, with p - po_j = (p0 - po_j) + e s and pdot = v0 + dv s
     if n_alpha > 2:  # c2 rows first

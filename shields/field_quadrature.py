@@ -9,7 +9,7 @@ public API is shields.field.
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -72,7 +72,8 @@ class _Bilinear:
         # a matrix that sums them over the axes with the coefficients
         self.seg_idx, self.seg_coef = self._products(seg_seg, n_seg)
         self.hum_idx, self.hum_coef = self._products(hum_hum[:n_pair], len(hum))
-        self.cross = cross[:n_pair].reshape(-1, len(hum))  # (column, seg atom) x human atom
+        # (column, segment atom, human atom)
+        self.cross3 = cross[:n_pair].reshape(n_pair, -1, len(hum))
 
     @staticmethod
     def _products(coef: np.ndarray, n_atoms: int) -> tuple[np.ndarray, np.ndarray]:
@@ -82,21 +83,46 @@ class _Bilinear:
         idx.flags.writeable = mat.flags.writeable = False
         return idx, mat
 
-    def evaluate(self, seg_cols: np.ndarray, hum: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """seg_cols (n_seg * 3, n_s) and hum (9, n_o), the atoms' coordinates a row each
-        -> pair columns (n_pair, n_s, n_o) and segment parts of all columns (n, n_s)."""
-        n_o = hum.shape[1]
-        # k[q, (a, x), j] = sum_b cross[q, a, b] hum[(b, x), j]
-        k = (self.cross @ hum.reshape(3, -1)).reshape(self.n_pair, -1, n_o)
-        out = np.matmul(seg_cols.T, k)
-        half = self.hum_idx.size // 2
-        prod = hum.take(self.hum_idx, axis=0)
-        out += (self.hum_coef @ (prod[:half] * prod[half:]))[:, None, :]
+    def segment_part(self, seg_cols: np.ndarray) -> np.ndarray:
+        """seg_cols (n_seg * 3, n_s), the atoms' coordinates a row each -> the segment
+        parts of all columns (n, n_s)."""
         half = self.seg_idx.size // 2
         prod = seg_cols.take(self.seg_idx, axis=0)
-        seg_part = self.seg_coef @ (prod[:half] * prod[half:])
-        out += seg_part[: self.n_pair, :, None]
-        return out, seg_part
+        return self.seg_coef @ (prod[:half] * prod[half:])
+
+    def pair_part(self, seg_cols: np.ndarray, hum: np.ndarray, seg_part: np.ndarray,
+                  extra: int) -> np.ndarray:
+        """Pair columns (n_pair, n_s, n_o), followed by ``extra`` uninitialised rows, for
+        hum (9, n_o), one coordinate a row, and seg_part from segment_part.
+
+        One matrix product over the segment's coordinates, a 1 and its segment parts
+        against, per column, the cross terms, the human part and a unit vector."""
+        n_pair, n_o = self.n_pair, hum.shape[1]
+        n_a, n_s = seg_cols.shape
+        k = np.empty((n_pair, n_a + 1 + n_pair, n_o))
+        # k[q, (a, x), j] = sum_b cross[q, a, b] hum[(b, x), j]
+        np.matmul(self.cross3, hum.reshape(3, -1),
+                  out=k[:, :n_a].reshape(n_pair, n_a // 3, 3 * n_o))
+        half = self.hum_idx.size // 2
+        prod = hum.take(self.hum_idx, axis=0)
+        np.matmul(self.hum_coef, prod[:half] * prod[half:], out=k[:, n_a])
+        k[:, n_a + 1:] = _unit_block(n_pair, n_o)
+        seg_aug = np.empty((n_a + 1 + n_pair, n_s))
+        seg_aug[:n_a] = seg_cols
+        seg_aug[n_a] = 1.0
+        seg_aug[n_a + 1:] = seg_part[:n_pair]
+        out = np.empty((n_pair + extra, n_s, n_o))
+        np.matmul(seg_aug.T, k, out=out[:n_pair])
+        return out
+
+
+@lru_cache(maxsize=8)
+def _unit_block(n: int, n_o: int) -> np.ndarray:
+    """(n, n, n_o): 1 where the first two indices are equal."""
+    out = np.zeros((n, n, n_o))
+    out[np.arange(n), np.arange(n)] = 1.0
+    out.flags.writeable = False
+    return out
 
 
 # Pair columns, in this order: s* (room for it, see _integrate), h (first |p0 - po|^2),
@@ -129,7 +155,7 @@ def _rule(n: int, width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return ends, w, grading
 
 
-def _pieces(vv: np.ndarray, v1v1: np.ndarray, m_h: float, grading: np.ndarray) -> tuple | None:
+def _pieces(vv: np.ndarray, v1v1: np.ndarray, k: _Scalars, grading: np.ndarray) -> tuple | None:
     """Speed pieces of the segments: (segment, s_lo, s_hi) of each piece, the still ones
     (|pdot| = 0, so m = m' = 0) first, then the slow ones (|pdot| < m_h, where m < 1),
     and their numbers; None if every segment is one piece faster than m_h.
@@ -142,47 +168,47 @@ def _pieces(vv: np.ndarray, v1v1: np.ndarray, m_h: float, grading: np.ndarray) -
     Breakpoints outside [0, 1] collapse onto 0 or 1 (empty pieces, dropped). A piece
     lies on one side of m_h: the first and the last are fast, the others slow.
     """
-    m2 = m_h * m_h
-    v0, v1, v2 = vv
+    m2 = k.m2
+    v0, v1, v2 = vv[0], vv[1], vv[2]
     n_s = v0.size
     top = np.maximum(v0, v1v1)  # the largest |pdot|^2 on [0, 1] (it is convex in s)
     # kind of a whole segment: 0 still, 1 slow all along (all but still: there m <=
     # M_C3 x^3 and m' <= M_D x^2 with x < STILL_FRACTION, far below the quadrature
     # tolerance, so grading around its slowest point buys nothing), 2 otherwise
-    whole = np.subtract(2, top <= (STILL_FRACTION * m_h) ** 2, dtype=np.int8)
-    whole -= top == 0.0
-    a = np.maximum(v2, D_EPS * D_EPS)  # (1e-9 m/s)^2: constant speed below
+    whole = np.subtract(2, top <= k.still2, dtype=np.int8)
+    whole -= top == _ZERO
+    a = np.maximum(v2, _EPS2)  # (1e-9 m/s)^2: constant speed below
     s_v = v1 / a
-    s_v *= -0.5
+    s_v *= _MINUS_HALF
     v_min2 = v1 * s_v
-    v_min2 *= 0.5
+    v_min2 *= _HALF
     v_min2 += v0
-    np.maximum(v_min2, 0.0, out=v_min2)
+    np.maximum(v_min2, _ZERO, out=v_min2)
     gap = np.minimum(v_min2, m2)
-    np.subtract(m2, gap, out=gap)
+    np.subtract(m2, gap, gap)
     gap /= a
-    np.sqrt(gap, out=gap)
+    np.sqrt(gap, gap)
     # the speed goes below m_h on (0, 1): slow between the crossings s_v -+ gap
-    dips = np.abs(s_v - 0.5) < gap + 0.5
-    dips &= gap > 0.0
-    dips &= whole == 2
+    dips = np.abs(s_v - _HALF) < gap + _HALF
+    dips &= gap > _ZERO
+    dips &= whole == _TWO_INT8
     if np.count_nonzero(dips):
         c = v_min2 / a
-        np.sqrt(c, out=c)
+        np.sqrt(c, c)
         n_b = grading.shape[0] + 4
         breaks = np.empty((n_b, n_s))
         breaks[0], breaks[-1] = 0.0, 1.0
         offsets = breaks[1:-1]
         grade = offsets[1:-1]
-        np.multiply(c, grading, out=grade)
+        np.multiply(c, grading, grade)
         np.minimum(grade, gap, out=grade)
-        offsets[0] = np.negative(gap, out=c)
+        offsets[0] = np.negative(gap, c)
         np.maximum(grade, c, out=grade)
         offsets[-1] = gap
         offsets += s_v
         offsets *= dips
-        np.maximum(offsets, 0.0, out=offsets)
-        np.minimum(offsets, 1.0, out=offsets)
+        np.maximum(offsets, _ZERO, out=offsets)
+        np.minimum(offsets, _ONE, out=offsets)
         nonempty = np.flatnonzero(breaks[1:] > breaks[:-1])  # over (piece, segment)
         kinds = np.ones((n_b - 1, n_s), dtype=np.int8)
         kinds[0], kinds[-1] = 2, whole
@@ -214,105 +240,111 @@ def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) ->
     of pdot . pddot (without the factor M_D / m_h^2); then those of c1 = m sech^2(ddot)
     / d, weight of (p - p_o) . pddot (eq. 20); and last the integral of c1 ddot^2 (used
     in the second row). Mode "value": the first row only.
+
+    Chunks come in groups, one group per piece and human point, in that order: with
+    every segment one fast piece, a group is a pair (segment, human point).
     """
     tab_def = _TABLES[mode]
     n_s, n_o = seg.shape[0] * seg.shape[1], hum.shape[1]
-    n_p, width, f_min = n_s * n_o, prm.chunk_width, prm.f_min
+    k = _scalars(prm.m_h, prm.f_min, prm.chunk_width)
     # positions relative to the first human point: the field is translation invariant,
     # and this limits cancellation in the dot products
     centre = hum[:3, :1].copy()
     hum[:3] -= centre
     seg_cols = _seg_map(seg.shape[2] // 3, tab_def.n_seg) @ seg.reshape(n_s, -1).T
     seg_cols[:3] -= centre
-    tab, seg_part = tab_def.evaluate(seg_cols, hum)  # (pair columns, n_s, n_o), (cols, n_s)
+    seg_part = tab_def.segment_part(seg_cols)
     n_pair = tab_def.n_pair
     ee, vv_rev = seg_part[n_pair], seg_part[n_pair + 1: n_pair + 4]  # vv2, vv1, vv0
     bern = seg_part[n_pair + 3: n_pair + 6]  # v0.v0, v0.v1, v1.v1
     rate = mode != "value"
-
-    inv_len2 = np.maximum(ee, D_EPS * D_EPS)
-    np.divide(1.0, inv_len2, out=inv_len2)  # 1 / |e|^2
-    inv_len = np.sqrt(inv_len2)
-    inv_len2 *= ee > D_EPS * D_EPS  # shorter segments count as points: s* = 0
-    s_star, h, b = tab[0], tab[1], tab[2]  # filled in place
-    np.multiply(b, inv_len2[:, None], out=s_star)  # s* = -(p0 - po).e / |e|^2
-    b *= s_star
-    h -= b  # the squared distance to the segment's line
-    np.maximum(h, D_EPS * D_EPS, out=h)
-    np.sqrt(h, out=h)
-    np.multiply(h, inv_len[:, None], out=b)  # s = s* + b sinh(tau)
-    ends_tau, wq, grading = _rule(prm.nodes, width)
+    ends_tau, wq, grading = _rule(prm.nodes, prm.chunk_width)
     # |pdot|^2 = (1 - s)^2 v0.v0 + 2 s (1 - s) v0.v1 + s^2 v1.v1 >= min(v0.v0, v0.v1,
     # v1.v1) on [0, 1]: if that is m_h^2 or more, no point is slow
-    fast = np.minimum.reduce(bern, axis=None) >= prm.m_h * prm.m_h
-    pieces = None if fast else _pieces(vv_rev[::-1], bern[2], prm.m_h, grading)
+    fast = np.minimum.reduce(bern, axis=None) >= k.m2
+    pieces = None if fast else _pieces(vv_rev[::-1], bern[2], k, grading)
+    # the pair columns, then per group: tau at the piece's ends in units of
+    # chunk_width and the lower end of its first grid cell (see below); all gathered
+    # onto the chunks at once
+    tab = tab_def.pair_part(seg_cols, hum, seg_part, 3)
 
-    # For every piece and human point: tau at the piece's ends in units of chunk_width,
-    # the lower end of its first grid cell (see below) and the pair.
+    inv_len2 = np.maximum(ee, _EPS2)
+    np.divide(_ONE, inv_len2, inv_len2)  # 1 / |e|^2
+    inv_len = np.sqrt(inv_len2)
+    inv_len2 *= ee > _EPS2  # shorter segments count as points: s* = 0
+    s_star, h, b = tab[0], tab[1], tab[2]  # filled in place
+    np.multiply(b, inv_len2[:, None], s_star)  # s* = -(p0 - po).e / |e|^2
+    b *= s_star
+    h -= b  # the squared distance to the segment's line
+    np.maximum(h, _EPS2, out=h)
+    np.sqrt(h, h)
+    np.multiply(h, inv_len[:, None], b)  # s = s* + b sinh(tau)
+
     if pieces is None:
         n_still = n_m = 0
-        ends = np.empty((4, n_p))
-        u = ends[:2].reshape(2, n_s, n_o)
-        np.subtract(_UNIT, s_star, out=u)
-        u /= b
-        ends[3] = _pair_index(n_p)
+        groups = tab
+        np.subtract(_UNIT, s_star, groups[n_pair: n_pair + 2])
     else:
         seg_of, s_lo, s_hi, n_still, n_m = pieces
-        ends = np.empty((4, seg_of.size * n_o))
-        u = ends[:2].reshape(2, -1, n_o)
-        np.subtract(np.array([s_lo, s_hi])[:, :, None], s_star.take(seg_of, axis=0), out=u)
-        u /= b.take(seg_of, axis=0)
-        np.add((n_o * seg_of)[:, None], _pair_index(n_o), out=ends[3].reshape(-1, n_o))
-    np.arcsinh(u, out=u)
-    u *= 1.0 / width
+        groups = tab.take(seg_of, axis=1)
+        np.subtract(np.array([s_lo, s_hi])[:, :, None], groups[0],
+                    groups[n_pair: n_pair + 2])
+    groups = groups.reshape(groups.shape[0], -1)
+    u = groups[n_pair: n_pair + 2]
+    u /= groups[2]
+    np.arcsinh(u, u)
+    u *= k.inv_width
     # chunks: the pieces [u_a, u_b] cut at the half-integers (grid cells [k -+ 1/2]),
-    # flat and in piece order; rint gives the cells of the ends (at a tie, at worst one
+    # flat and in group order; rint gives the cells of the ends (at a tie, at worst one
     # more chunk, of zero width)
-    cell = np.rint(ends[:2])
-    count = cell[1] - cell[0]
-    count += 1.0
-    csum = np.add.accumulate(count)
+    cell = np.rint(u)
+    cell_a, cell_b = cell[0], cell[1]
+    reps = (cell_b - cell_a).astype(np.intp)
+    reps += _ONE_INT
+    csum = np.add.accumulate(reps)
     n_chunks = int(csum[-1])
-    np.subtract(cell[1], csum, out=ends[2])  # + chunk index + 1/2: lower end of its cell
-    chunks = ends.repeat(count.astype(np.intp), axis=1)
-    lo_hi, cell = chunks[:2], chunks[2]
+    np.subtract(cell_b, csum, groups[n_pair + 2])  # + chunk index + 1/2: its cell
+    pair = _int_index(reps.size).repeat(reps)  # the group of every chunk
+    chunks = groups.take(pair, axis=1)
+    if pieces is not None:
+        pair = (n_o * seg_of[:, None] + _int_index(n_o)).ravel().take(pair)
+    lo, hi, cell = chunks[n_pair], chunks[n_pair + 1], chunks[n_pair + 2]
     cell += _half_index(n_chunks)
-    np.maximum(lo_hi[0], cell, out=lo_hi[0])
-    cell += 1.0
-    np.minimum(lo_hi[1], cell, out=lo_hi[1])
-    pair = chunks[3].astype(np.intp)
+    np.maximum(lo, cell, out=lo)
+    cell += _ONE
+    np.minimum(hi, cell, out=hi)
     # the chunks of still pieces, then of slow ones: prefixes
     n_still = int(csum[n_still * n_o - 1]) if n_still else 0
     n_m = int(csum[n_m * n_o - 1]) if n_m else 0
 
     # nodes (nodes, chunks): s = s* + b sinh(tau), d = h cosh(tau), ddot = rho / d
-    coef = tab.reshape(tab.shape[0], -1).take(pair, axis=1)
-    s_c, h_c, b_c, rho0, rho1, rho2 = coef[:6]
-    acc_c = coef[6:]
-    tau = ends_tau @ lo_hi
-    sh, ch = np.sinh(tau), np.cosh(tau, out=tau)
-    s = sh * b_c
+    s_c, h_c, b_c, rho0, rho1, rho2 = \
+        chunks[0], chunks[1], chunks[2], chunks[3], chunks[4], chunks[5]
+    slow = n_m > n_still
+    n_alpha = 1 + rate + 3 * (mode == "affine" and slow)  # rows weighted by ds
+    # rows weighted by ds / d: the moments of m sech^2 (c1 d) and m sech^2 ddot^2
+    rows = np.empty((n_alpha + 4 * rate, ends_tau.shape[0], n_chunks))
+    tau = ends_tau @ chunks[n_pair: n_pair + 2]
+    sh, ch = np.sinh(tau), np.cosh(tau, tau)
+    s = sh
+    s *= b_c
     s += s_c
     d = ch * h_c
-    ddot = s * rho2  # Horner
+    ddot = np.multiply(s, rho2, rows[1]) if rate else s * rho2  # Horner
     ddot += rho1
     ddot *= s
     ddot += rho0
     ddot /= d
     t = np.tanh(ddot)
 
-    slow = n_m > n_still
-    n_alpha = 1 + rate + 3 * (mode == "affine" and slow)  # rows weighted by ds
-    # rows weighted by ds / d: the moments of m sech^2 (c1 d) and m sech^2 ddot^2
-    rows = np.empty((n_alpha + 4 * rate, *s.shape))
-    f_row = np.add(t, d, out=rows[0])  # f = d + m (alpha2 - f_min) + f_min, m = 1 if fast
+    f_row = np.add(t, d, rows[0])  # f = d + m (alpha2 - f_min) + f_min, m = 1 if fast
     if rate:
-        sech = np.multiply(t, t, out=rows[n_alpha])
-        np.subtract(1.0, sech, out=sech)  # dalpha2/dddot = sech^2(ddot)
+        sech = np.multiply(t, t, rows[n_alpha])
+        np.subtract(_ONE, sech, sech)  # dalpha2/dddot = sech^2(ddot)
     if n_still:  # m = 0
-        np.add(d[:, :n_still], f_min, out=f_row[:, :n_still])
+        np.add(d[:, :n_still], k.f_min, f_row[:, :n_still])
         if rate:
-            sech[:, :n_still] = 0.0
+            sech[:, :n_still] = _ZERO
     if slow:
         sp = slice(n_still, n_m)
         s_m = s[:, sp]
@@ -322,35 +354,35 @@ def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) ->
         x2 += vv_c[1]
         x2 *= s_m
         x2 += vv_c[2]
-        x2 *= 1.0 / (prm.m_h * prm.m_h)
-        np.maximum(x2, 0.0, out=x2)
-        np.minimum(x2, 1.0, out=x2)  # m = 1 and m' = 0 from m_h on
+        x2 *= k.inv_m2
+        np.maximum(x2, _ZERO, out=x2)
+        np.minimum(x2, _ONE, out=x2)  # m = 1 and m' = 0 from m_h on
         x = np.sqrt(x2)  # |pdot| / m_h
-        m = x2 * M_C5
-        m += M_C3
-        m += M_C4 * x
+        m = x2 * _M_C5
+        m += _M_C3
+        m += _M_C4 * x
         m *= x2
         m *= x
-        t_m = t[:, sp] - f_min
-        m_1 = 1.0 - m
+        t_m = t[:, sp] - k.f_min
+        m_1 = _ONE - m
         m_1 *= t_m
         f_row[:, sp] -= m_1
         if rate:
             sech[:, sp] *= m
-    f_row *= ch
+    f_row *= ch  # ds = b cosh(tau) dtau
     if rate:
         # fdot without pddot: alpha1' ddot + m sech^2 (acc - ddot^2) / d with the
         # polynomial acc = |u|^2 - r . pddot_o (+ r . pddot): its integral is a
         # combination of the moments of m sech^2 / d, made per chunk below
-        np.multiply(ddot, ch, out=rows[1])
-        np.multiply(sech, s, out=rows[n_alpha + 1])
-        np.multiply(rows[n_alpha + 1], s, out=rows[n_alpha + 2])
-        ddot *= ddot
-        np.multiply(sech, ddot, out=rows[-1])
+        m1 = np.multiply(sech, s, rows[n_alpha + 1])
+        np.multiply(m1, s, rows[n_alpha + 2])
+        last = np.multiply(sech, ddot, rows[n_alpha + 3])
+        last *= ddot
+        ddot *= ch
     if rate and slow:
         # dm/dpdot . pddot = m'(x) / (m_h |pdot|) pdot . pddot, and m'(x) / x =
         # M_D x (1 - x)^2: c2 without M_D / m_h^2, times cosh (ds)
-        c2 = np.subtract(x, 1.0, out=rows[2, :, sp] if mode == "affine" else None)
+        c2 = np.subtract(x, _ONE, rows[2, :, sp]) if mode == "affine" else x - _ONE
         c2 *= c2
         c2 *= x
         c2 *= t_m
@@ -358,10 +390,10 @@ def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) ->
     if mode == "affine" and slow:
         c2_rows = rows[2:5]
         if n_still:
-            c2_rows[:, :, :n_still] = 0.0
-        c2_rows[:, :, n_m:] = 0.0
-        np.multiply(c2, s_m, out=c2_rows[1, :, sp])
-        np.multiply(c2_rows[1, :, sp], s_m, out=c2_rows[2, :, sp])
+            c2_rows[:, :, :n_still] = _ZERO
+        c2_rows[:, :, n_m:] = _ZERO
+        c2_s = np.multiply(c2, s_m, c2_rows[1, :, sp])
+        np.multiply(c2_s, s_m, c2_rows[2, :, sp])
     elif mode == "direct" and slow:
         va_c = seg_part[n_pair + 6:].take(seg_m, axis=1)
         va = s_m * va_c[2]
@@ -369,23 +401,54 @@ def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) ->
         va *= s_m
         va += va_c[0]
         va *= c2
-        va *= M_D / (prm.m_h * prm.m_h)
+        va *= k.m_d_m2
         rows[1, :, sp] += va
 
-    sums = _node_weights(prm.nodes, width, n_o) @ rows  # (rows, chunks)
-    weight = lo_hi[1] - lo_hi[0]
-    weight *= b_c  # ds = b cosh(tau) dtau
+    sums = _node_weights(prm.nodes, prm.chunk_width, n_o) @ rows  # (rows, chunks)
+    weight = hi - lo
+    weight *= b_c
     sums[:n_alpha] *= weight
     if rate:
         weight /= h_c  # ds / d = dtau / |e|
         sums[n_alpha:] *= weight
-        acc = acc_c * sums[n_alpha: n_alpha + 3]  # the integral of c1 acc, by its moments
-        sums[1] += np.add.reduce(acc, axis=0)
-        sums[1] -= sums[-1]
+        acc = chunks[6:n_pair] * sums[n_alpha: n_alpha + 3]  # the integral of c1 acc,
+        row_1 = sums[1]  # by its moments
+        row_1 += np.add.reduce(acc, axis=0)
+        row_1 -= sums[-1]
     return sums, pair, seg_cols, n_alpha, s.size
 
 
+def _pair_sums(rows: np.ndarray, pair: np.ndarray, n_p: int) -> np.ndarray:
+    """Chunk rows (k, chunks) summed per pair (segment, human point): (k, n_p)."""
+    index = pair + _row_offsets(rows.shape[0], n_p)
+    return np.bincount(index.ravel(), rows.ravel(), minlength=rows.shape[0] * n_p).reshape(-1, n_p)
+
+
 _UNIT = np.array([0.0, 1.0])[:, None, None]
+# Scalars as 0-d arrays: a numpy operation converts a Python float operand on every
+# call, which costs about as much as an operation on a few hundred numbers.
+_ZERO, _ONE, _HALF, _EPS2 = (np.array(v) for v in (0.0, 1.0, 0.5, D_EPS * D_EPS))
+_ONE_INT, _TWO_INT8 = np.array(1, dtype=np.intp), np.array(2, dtype=np.int8)
+_MINUS_HALF = np.array(-0.5)
+_M_C3, _M_C4, _M_C5 = (np.array(v) for v in (M_C3, M_C4, M_C5))
+
+
+class _Scalars(NamedTuple):
+    """The parameters' scalars, 0-d arrays (see _ZERO)."""
+
+    inv_width: np.ndarray  # 1 / chunk_width
+    f_min: np.ndarray
+    m2: np.ndarray  # m_h^2
+    inv_m2: np.ndarray  # 1 / m_h^2
+    m_d_m2: np.ndarray  # M_D / m_h^2
+    still2: np.ndarray  # (STILL_FRACTION m_h)^2
+
+
+@lru_cache(maxsize=16)
+def _scalars(m_h: float, f_min: float, width: float) -> _Scalars:
+    return _Scalars(*(np.array(float(v)) for v in (
+        1.0 / width, f_min, m_h * m_h, 1.0 / (m_h * m_h), M_D / (m_h * m_h),
+        (STILL_FRACTION * m_h) ** 2)))
 
 
 @lru_cache(maxsize=16)
@@ -400,6 +463,14 @@ def _node_weights(n: int, width: float, n_o: int) -> np.ndarray:
 def _pair_index(n: int) -> np.ndarray:
     """0, 1, ..., n - 1 as floats."""
     out = np.arange(n, dtype=float)
+    out.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=16)
+def _int_index(n: int) -> np.ndarray:
+    """0, 1, ..., n - 1."""
+    out = np.arange(n)
     out.flags.writeable = False
     return out
 
