@@ -135,10 +135,13 @@ def _check_finite(names: tuple[str, ...], arrays: tuple[object, ...]) -> None:
 
 
 def _stacked(names: tuple[str, ...], arrays: tuple[object, ...], shape: tuple[int, ...],
-             side_by_side: bool = False) -> np.ndarray:
+             side_by_side: bool = False, lead: np.ndarray | None = None) -> np.ndarray:
     """The arrays as one float array, (k, *shape), or side by side along the last axis
-    (*shape[:-1], k * shape[-1]); ShieldConfigError names a bad one."""
+    (*shape[:-1], k * shape[-1]), after ``lead`` if given; ShieldConfigError names a
+    bad one."""
     _check_shapes(names, arrays, shape)
+    if lead is not None:
+        arrays = (lead, *arrays)
     try:
         if side_by_side:
             out = np.concatenate(arrays, axis=-1, dtype=float)
@@ -154,7 +157,8 @@ def _stacked(names: tuple[str, ...], arrays: tuple[object, ...], shape: tuple[in
 def _inputs(seg: tuple[object, ...], hum: tuple[object, ...],
             seg_names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Validated segment rows (N, L, 3 k) (p0, p1, v0, v1[, a0, a1] side by side) and
-    human columns (9, n_o) (p, v, a, one coordinate a row)."""
+    human rows (12, n_o): three rows of ones, then p, v, a, one coordinate a row (the
+    ones make [1, p] a block, for the moments in evaluate_field)."""
     shape = getattr(seg[0], "shape", None) or np.shape(seg[0])
     if len(shape) != 3 or shape[2] != 3 or 0 in shape:
         raise ShieldConfigError(f"seg_p0 must have shape (N, L, 3), N, L >= 1, got {shape}")
@@ -162,8 +166,16 @@ def _inputs(seg: tuple[object, ...], hum: tuple[object, ...],
     if len(h_shape) != 2 or h_shape[1] != 3 or h_shape[0] == 0:
         raise ShieldConfigError(f"human_p must have shape (n_o, 3), n_o >= 1, got {h_shape}")
     s = _stacked(seg_names, seg, shape, side_by_side=True)
-    h = _stacked(_HUM, hum, h_shape).transpose(0, 2, 1).reshape(9, h_shape[0])
+    h = _stacked(_HUM, hum, h_shape, lead=_ones(h_shape))
+    h = h.transpose(0, 2, 1).reshape(12, h_shape[0])
     return s, h
+
+
+@lru_cache(maxsize=16)
+def _ones(shape: int | tuple[int, ...]) -> np.ndarray:
+    out = np.ones(shape)
+    out.flags.writeable = False
+    return out
 
 
 _SEG = ("seg_p0", "seg_p1", "seg_v0", "seg_v1")
@@ -183,17 +195,16 @@ def evaluate_field(
     """
     prm = _params(m_h, f_min, nodes, chunk_width)
     seg, hum = _inputs((seg_p0, seg_p1, seg_v0, seg_v1), (human_p, human_v, human_a), _SEG)
-    sums, pair, atoms, n_alpha, n_nodes = _integrate(seg, hum, prm, "affine")
+    sums, pair, atoms, n_alpha, n_nodes = _integrate(seg, hum[3:], prm, "affine")
     n_robots, n_links, n_o = seg.shape[0], seg.shape[1], hum.shape[1]
     n_s, n_p = n_robots * n_links, n_robots * n_links * n_o
     # the last row (the 1/d part of the rate) is in row 1
     per_pair = _pair_sums(sums[:-1], pair, n_p)
-    f_w = per_pair[:2].reshape(2, n_robots, -1).sum(axis=2)  # F-bar_i, w_i
-    total = f_w.sum(axis=1)
-    # the moments summed over the human points j, plain and times po_j
-    hum_w = np.empty((4, n_o))
-    hum_w[0], hum_w[1:] = 1.0, hum[:3]
-    moments = per_pair[2:].reshape(-1, n_o) @ hum_w.T
+    f_w = (per_pair[:2].reshape(2 * n_robots, -1) @ _ones(n_links * n_o)).reshape(2, -1)
+    value, w = (math.fsum(row) for row in f_w.tolist())  # F-bar, w
+    # the moments summed over the human points j, plain and times po_j (centred by
+    # _integrate): hum[2:6] holds 1, po
+    moments = per_pair[2:].reshape(-1, n_o) @ hum[2:6].T
     # weights of a0 (a1): the sums over j of the integrals of (1 - s) (of s) times
     # c1 (p - po_j) + c2 pdot, with p - po_j = (p0 - po_j) + e s and pdot = v0 + dv s
     if n_alpha > 2:  # c2 rows first
@@ -201,14 +212,15 @@ def evaluate_field(
         coef[:, 2:] *= M_D / (m_h * m_h)
     else:
         coef = (_TO_ATOMS_C1 @ moments.reshape(3, -1)).reshape(2, 2, n_s, 4)
-    atom = atoms[: 3 * coef.shape[1]].reshape(-1, 3, n_s)
-    weights = np.einsum("was,axs->wsx", coef[:, :, :, 0], atom)
-    weights -= coef[:, 0, :, 1:]
+    n_atoms = coef.shape[1]
+    atom = atoms[: 3 * n_atoms].reshape(n_atoms, 3, n_s).transpose(2, 0, 1)
+    weights = np.matmul(coef[:, :, :, 0].transpose(2, 0, 1), atom)  # (n_s, 2, 3)
+    weights = weights.transpose(1, 0, 2) - coef[:, 0, :, 1:]
     weights = weights.reshape(2, n_robots, n_links, 3)
     weights.flags.writeable = f_w.flags.writeable = False
     return FieldEvaluation(
-        value=float(total[0]), per_robot=f_w[0], W0=weights[0], W1=weights[1],
-        w=float(total[1]), w_per_robot=f_w[1], params=prm, n_nodes=n_nodes,
+        value=value, per_robot=f_w[0], W0=weights[0], W1=weights[1],
+        w=w, w_per_robot=f_w[1], params=prm, n_nodes=n_nodes,
     )
 
 
@@ -231,7 +243,7 @@ def safety_field(
     prm = _params(m_h, f_min, nodes, chunk_width)
     seg, hum = _inputs((seg_p0, seg_p1, seg_v0, seg_v1),
                        (human_p, human_v, np.zeros(np.shape(human_p))), _SEG)
-    return float(_integrate(seg, hum, prm, "value")[0][0].sum())
+    return float(_integrate(seg, hum[3:], prm, "value")[0][0].sum())
 
 
 def safety_field_affine(
@@ -262,4 +274,4 @@ def safety_field_rate(
     prm = _params(m_h, f_min, nodes, chunk_width)
     seg, hum = _inputs((seg_p0, seg_p1, seg_v0, seg_v1, seg_a0, seg_a1),
                        (human_p, human_v, human_a), _SEG_ACC)
-    return float(_integrate(seg, hum, prm, "direct")[0][1].sum())
+    return float(_integrate(seg, hum[3:], prm, "direct")[0][1].sum())

@@ -261,7 +261,7 @@ def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) ->
     ends_tau, wq, grading = _rule(prm.nodes, prm.chunk_width)
     # |pdot|^2 = (1 - s)^2 v0.v0 + 2 s (1 - s) v0.v1 + s^2 v1.v1 >= min(v0.v0, v0.v1,
     # v1.v1) on [0, 1]: if that is m_h^2 or more, no point is slow
-    fast = np.minimum.reduce(bern, axis=None) >= k.m2
+    fast = float(np.minimum.reduce(bern, axis=None)) >= prm.m_h * prm.m_h
     pieces = None if fast else _pieces(vv_rev[::-1], bern[2], k, grading)
     # the pair columns, then per group: tau at the piece's ends in units of
     # chunk_width and the lower end of its first grid cell (see below); all gathered
@@ -411,9 +411,8 @@ def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) ->
     if rate:
         weight /= h_c  # ds / d = dtau / |e|
         sums[n_alpha:] *= weight
-        acc = chunks[6:n_pair] * sums[n_alpha: n_alpha + 3]  # the integral of c1 acc,
-        row_1 = sums[1]  # by its moments
-        row_1 += np.add.reduce(acc, axis=0)
+        row_1 = sums[1]  # + the integral of c1 acc, by its moments
+        row_1 += np.einsum("kc,kc->c", chunks[6:n_pair], sums[n_alpha: n_alpha + 3])
         row_1 -= sums[-1]
     return sums, pair, seg_cols, n_alpha, s.size
 
