@@ -175,7 +175,7 @@ def _pieces(vv: np.ndarray, v1v1: np.ndarray, k: _Scalars, grading: np.ndarray) 
     # kind of a whole segment: 0 still, 1 slow all along (all but still: there m <=
     # M_C3 x^3 and m' <= M_D x^2 with x < STILL_FRACTION, far below the quadrature
     # tolerance, so grading around its slowest point buys nothing), 2 otherwise
-    whole = np.subtract(2, top <= k.still2, dtype=np.int8)
+    whole = _TWO_INT8 - (top <= k.still2)
     whole -= top == _ZERO
     a = np.maximum(v2, _EPS2)  # (1e-9 m/s)^2: constant speed below
     s_v = v1 / a
@@ -210,8 +210,8 @@ def _pieces(vv: np.ndarray, v1v1: np.ndarray, k: _Scalars, grading: np.ndarray) 
         np.maximum(offsets, _ZERO, out=offsets)
         np.minimum(offsets, _ONE, out=offsets)
         nonempty = np.flatnonzero(breaks[1:] > breaks[:-1])  # over (piece, segment)
-        kinds = np.ones((n_b - 1, n_s), dtype=np.int8)
-        kinds[0], kinds[-1] = 2, whole
+        kinds = _piece_kinds(n_b - 1, n_s).copy()
+        kinds[-1] = whole
         kind = kinds.ravel().take(nonempty)
         seg = nonempty % n_s
         s_lo, s_hi = breaks[:-1].ravel().take(nonempty), breaks[1:].ravel().take(nonempty)
@@ -462,6 +462,15 @@ def _node_weights(n: int, width: float, n_o: int) -> np.ndarray:
 def _pair_index(n: int) -> np.ndarray:
     """0, 1, ..., n - 1 as floats."""
     out = np.arange(n, dtype=float)
+    out.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=16)
+def _piece_kinds(n_pieces: int, n_s: int) -> np.ndarray:
+    """(n_pieces, n_s) int8: the first piece of a segment fast (2), the others slow (1)."""
+    out = np.ones((n_pieces, n_s), dtype=np.int8)
+    out[0] = 2
     out.flags.writeable = False
     return out
 
