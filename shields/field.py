@@ -140,13 +140,12 @@ def _stacked(names: tuple[str, ...], arrays: tuple[object, ...], shape: tuple[in
     (*shape[:-1], k * shape[-1]), after ``lead`` if given; ShieldConfigError names a
     bad one."""
     _check_shapes(names, arrays, shape)
-    if lead is not None:
-        arrays = (lead, *arrays)
+    parts = arrays if lead is None else (lead, *arrays)
     try:
         if side_by_side:
-            out = np.concatenate(arrays, axis=-1, dtype=float)
+            out = np.concatenate(parts, axis=-1, dtype=float)
         else:
-            out = np.array(arrays, dtype=float)
+            out = np.array(parts, dtype=float)
     except (TypeError, ValueError) as err:
         raise ShieldConfigError(f"{', '.join(names)} must hold real numbers: {err}") from err
     if not math.isfinite(np.vdot(out, out)):  # one pass (inf also on overflow: then
