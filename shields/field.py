@@ -103,16 +103,19 @@ class FieldEvaluation:
 
     def rate(self, seg_a0: np.ndarray, seg_a1: np.ndarray) -> float:
         """dF-bar/dt (eq. 19) for the endpoint accelerations seg_a0, seg_a1 (N, L, 3)."""
-        names, arrays = ("seg_a0", "seg_a1"), (seg_a0, seg_a1)
-        _check_shapes(names, arrays, self.W0.shape)
+        names, arrays, shape = ("seg_a0", "seg_a1"), (seg_a0, seg_a1), self.W0.shape
+        if getattr(seg_a0, "shape", None) != shape or getattr(seg_a1, "shape", None) != shape:
+            _check_shapes(names, arrays, shape)
         try:
-            rate = np.vdot(self.W0, np.asarray(seg_a0, dtype=float)) \
-                + np.vdot(self.W1, np.asarray(seg_a1, dtype=float)) + self.w
+            rate = np.vdot(self.W0, seg_a0) + np.vdot(self.W1, seg_a1)
+            if isinstance(rate, complex):
+                raise TypeError("complex values")
+            rate = float(rate) + self.w
         except (TypeError, ValueError) as err:
             raise ShieldConfigError(f"seg_a0, seg_a1 must hold real numbers: {err}") from err
         if not math.isfinite(rate):  # W0, W1 and w are finite: name a bad input
             _check_finite(names, arrays)
-        return float(rate)
+        return rate
 
     def rate_per_robot(self, seg_a0: np.ndarray, seg_a1: np.ndarray) -> np.ndarray:
         """dF-bar_i/dt for every robot, shape (N,)."""
@@ -145,7 +148,10 @@ def _stacked(names: tuple[str, ...], arrays: tuple[object, ...], shape: tuple[in
         if side_by_side:
             out = np.concatenate(parts, axis=-1, dtype=float)
         else:
-            out = np.array(parts, dtype=float)
+            out = np.array(parts)
+            if out.dtype.kind == "c":  # astype(float) would drop the imaginary parts
+                raise TypeError("complex values")
+            out = out.astype(float, copy=False)
     except (TypeError, ValueError) as err:
         raise ShieldConfigError(f"{', '.join(names)} must hold real numbers: {err}") from err
     if not math.isfinite(np.vdot(out, out)):  # one pass (inf also on overflow: then

@@ -472,6 +472,24 @@ def test_empty_and_wrong_rank_inputs():
         ev.rate(np.full_like(cfg[4], np.nan), cfg[5])
 
 
+@pytest.mark.parametrize("bad", ["complex", "text"])
+@pytest.mark.parametrize("k", range(len(RATE_ARGS)))
+def test_non_real_input_is_refused(k, bad):
+    """Complex values (whose imaginary part a cast to float would drop) and text."""
+    cfg = random_config(np.random.default_rng(2))
+    args = named_args(cfg, RATE_ARGS)
+    args[k] = args[k] + 1j if bad == "complex" else np.full(args[k].shape, "x")
+    with pytest.raises(ShieldConfigError, match="real numbers"):
+        safety_field_rate(*args)
+    if RATE_ARGS[k] in ARGS:
+        with pytest.raises(ShieldConfigError, match="real numbers"):
+            evaluate_field(*[args[RATE_ARGS.index(n)] for n in ARGS])
+    else:  # an acceleration: refused by the affine form's rate too
+        a0, a1 = (args[RATE_ARGS.index(n)] for n in ("seg_a0", "seg_a1"))
+        with pytest.raises(ShieldConfigError, match="real numbers"):
+            evaluation(cfg).rate(a0, a1)
+
+
 @pytest.mark.parametrize("kw", [
     {"m_h": 0.0}, {"m_h": -1.0}, {"m_h": np.nan}, {"f_min": np.inf}, {"nodes": 0},
     {"nodes": 2.5}, {"nodes": True}, {"chunk_width": 0.0}, {"chunk_width": np.inf}])
