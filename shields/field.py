@@ -17,18 +17,20 @@ per chunk of width 0.7, is the cheapest setting found to match adaptive quadratu
 better than 1e-6 relative (worst case seen: 2e-8 for F, 3e-7 for its rate) for
 distances down to 0.05 m, speeds from 0 to 10 m_h and human speeds up to 2 m/s; see
 tests/shields/test_field.py. Everything is vectorised over robots x links x human
-points x nodes; chunks are flat ragged arrays (np.repeat), with no Python loop.
+points x nodes; chunks are flat ragged arrays (a gather), with no Python loop.
 
 Cost (issue #3): a call is a fixed sequence of about 120 numpy calls, most on arrays of
-a few hundred to a few thousand numbers, so their fixed overhead sets much of the time
-(benchmarks/bench_field.py times it). Hence: the pair coefficients come from a few
-small matrix products (_Bilinear); one gather gives every chunk its coefficients; the
-node arithmetic uses sinh/cosh directly, and ds = b cosh(tau) dtau, ds/d = dtau/|e|
-are applied per chunk after the node sum (a product with the Gauss-Legendre weights);
-the polynomial parts of the rate's integrand are integrated through the moments of
-m sech^2 / d that the affine form needs anyway; and m (eq. 15) is evaluated only on
-the chunks of pieces slower than m_h (none when a cheap bound shows every robot point
-faster), which come first so that they form a prefix of the chunk arrays.
+a few hundred to a few thousand numbers, so their fixed overhead (0.4 to 2 us each)
+sets most of the time (benchmarks/bench_field.py times it). Hence: the pair
+coefficients come from one small matrix product (shields.field_coefficients); one
+gather gives every chunk its coefficients; the node arithmetic uses sinh/cosh
+directly, and ds = b cosh(tau) dtau, ds/d = dtau/|e| are applied per chunk after the
+node sum (a product with the Gauss-Legendre weights); the polynomial parts of the
+rate's integrand are integrated through the moments of m sech^2 / d that the affine
+form needs anyway; m (eq. 15) is evaluated only on the chunks of pieces slower than
+m_h (none when a cheap bound shows every robot point faster), which come first so that
+they form a prefix of the chunk arrays; and scalar operands are 0-d arrays, because
+numpy converts a Python float on every call.
 
 Guard: a human point closer than D_EPS to a segment's line counts as D_EPS away from
 it, so d >= D_EPS and every term stays finite (never a silent NaN); segments shorter
