@@ -147,9 +147,15 @@ def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) ->
     fast = float(np.minimum.reduce(bern, axis=None)) >= prm.m_h * prm.m_h
     pieces = None if fast else _pieces(vv_rev[::-1], bern[2], k, grading)
     # the pair columns, then per group: tau at the piece's ends in units of
-    # chunk_width and the lower end of its first grid cell (see below); all gathered
-    # onto the chunks at once
-    tab = tab_def.pair_part(seg_cols, hum, seg_part, 3)
+    # chunk_width and the lower end of its first grid cell (see below), and with slow
+    # pieces the segment's |pdot|^2 / m_h^2 polynomial (and M_D / m_h^2 pdot . pddot);
+    # all gathered onto the chunks at once
+    n_seg_rows = 0 if pieces is None else 3 + 3 * (mode == "direct")
+    tab = tab_def.pair_part(seg_cols, hum, seg_part, 3 + n_seg_rows)
+    if n_seg_rows:
+        np.multiply(vv_rev[:, :, None], k.inv_m2, out=tab[n_pair + 3: n_pair + 6])
+    if n_seg_rows > 3:
+        np.multiply(seg_part[n_pair + 6:, :, None], k.m_d_m2, out=tab[n_pair + 6:])
 
     inv_len2 = np.maximum(ee, _EPS2)
     np.divide(_ONE, inv_len2, inv_len2)  # 1 / |e|^2
@@ -189,7 +195,7 @@ def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) ->
     np.subtract(cell_b, csum, groups[n_pair + 2])  # + chunk index + 1/2: its cell
     pair = _int_index(reps.size).repeat(reps)  # the group of every chunk
     chunks = groups.take(pair, axis=1)
-    if pieces is not None:
+    if pieces is not None and mode == "affine":  # the pairs, for _pair_sums
         pair = (n_o * seg_of[:, None] + _int_index(n_o)).ravel().take(pair)
     lo, hi, cell = chunks[n_pair], chunks[n_pair + 1], chunks[n_pair + 2]
     cell += _half_index(n_chunks)
@@ -231,13 +237,11 @@ def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) ->
     if slow:
         sp = slice(n_still, n_m)
         s_m = s[:, sp]
-        seg_m = pair[sp] // n_o
-        vv_c = vv_rev.take(seg_m, axis=1)
+        vv_c = chunks[n_pair + 3: n_pair + 6, sp]  # over m_h^2
         x2 = s_m * vv_c[0]
         x2 += vv_c[1]
         x2 *= s_m
         x2 += vv_c[2]
-        x2 *= k.inv_m2
         np.maximum(x2, _ZERO, out=x2)
         np.minimum(x2, _ONE, out=x2)  # m = 1 and m' = 0 from m_h on
         x = np.sqrt(x2)  # |pdot| / m_h
@@ -278,13 +282,12 @@ def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) ->
         c2_s = np.multiply(c2, s_m, c2_rows[1, :, sp])
         np.multiply(c2_s, s_m, c2_rows[2, :, sp])
     elif mode == "direct" and slow:
-        va_c = seg_part[n_pair + 6:].take(seg_m, axis=1)
+        va_c = chunks[n_pair + 6:, sp]  # times M_D / m_h^2
         va = s_m * va_c[2]
         va += va_c[1]
         va *= s_m
         va += va_c[0]
         va *= c2
-        va *= k.m_d_m2
         rows[1, :, sp] += va
 
     sums = _node_weights(prm.nodes, prm.chunk_width, n_o) @ rows  # (rows, chunks)
