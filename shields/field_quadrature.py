@@ -25,6 +25,39 @@ M_C3, M_C4, M_C5, M_D = 10.0, -15.0, 6.0, 30.0
 STILL_FRACTION = 1e-4  # |pdot| / m_h below which a whole segment counts as still
 _MAX_LEVELS = 7  # grading k < 7: beyond c sinh(6 width) the near-singularity is negligible
 
+
+def _constant(value: float, dtype: type = float) -> np.ndarray:
+    """A read-only 0-d array: a numpy operation converts a Python float operand on every
+    call, which costs about as much as an operation on a few hundred numbers."""
+    out = np.array(value, dtype=dtype)
+    out.flags.writeable = False
+    return out
+
+
+_ZERO, _ONE, _HALF, _MINUS_HALF = (_constant(v) for v in (0.0, 1.0, 0.5, -0.5))
+_EPS2 = _constant(D_EPS * D_EPS)
+_ONE_INT, _TWO_INT8 = _constant(1, np.intp), _constant(2, np.int8)
+_M_C3, _M_C4, _M_C5 = (_constant(v) for v in (M_C3, M_C4, M_C5))
+
+
+class _Scalars(NamedTuple):
+    """The parameters' scalars as 0-d arrays (see _constant)."""
+
+    inv_width: np.ndarray  # 1 / chunk_width
+    f_min: np.ndarray
+    m2: np.ndarray  # m_h^2
+    inv_m2: np.ndarray  # 1 / m_h^2
+    m_d_m2: np.ndarray  # M_D / m_h^2
+    still2: np.ndarray  # (STILL_FRACTION m_h)^2
+
+
+@lru_cache(maxsize=16)
+def _scalars(m_h: float, f_min: float, width: float) -> _Scalars:
+    return _Scalars(*(_constant(v) for v in (
+        1.0 / width, f_min, m_h * m_h, 1.0 / (m_h * m_h), M_D / (m_h * m_h),
+        (STILL_FRACTION * m_h) ** 2)))
+
+
 @lru_cache(maxsize=8)
 def _rule(n: int, width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gauss-Legendre nodes as a map from chunk ends (lo, hi) to tau, their weights, and
@@ -112,8 +145,8 @@ def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) ->
     """Chunk sums of the field's integrands, for seg (N, L, 3 k): p0, p1, v0, v1 and, for
     the direct rate, a0, a1, side by side; hum (9, n_o): positions, velocities,
     accelerations, one coordinate a row (centred in place). Returns (rows, pair of each
-    chunk, segment atoms (p0, e, v0, dv, ...) (3 atoms, n_s), number of c2 rows + 2,
-    node count).
+    chunk (in mode "affine", else its group, see below), segment atoms (p0, e, v0, dv,
+    ...) (3 atoms, n_s), number of c2 rows + 2, node count).
 
     Rows, each summed over a chunk's nodes, times the chunk's weight and over n_o, so
     that their sum over a pair's chunks is its share of eq. 18 (the integral over s in
@@ -310,32 +343,6 @@ def _pair_sums(rows: np.ndarray, pair: np.ndarray, n_p: int) -> np.ndarray:
 
 
 _UNIT = np.array([0.0, 1.0])[:, None, None]
-# Scalars as 0-d arrays: a numpy operation converts a Python float operand on every
-# call, which costs about as much as an operation on a few hundred numbers.
-_ZERO, _ONE, _HALF, _EPS2 = (np.array(v) for v in (0.0, 1.0, 0.5, D_EPS * D_EPS))
-_ONE_INT, _TWO_INT8 = np.array(1, dtype=np.intp), np.array(2, dtype=np.int8)
-_MINUS_HALF = np.array(-0.5)
-_M_C3, _M_C4, _M_C5 = (np.array(v) for v in (M_C3, M_C4, M_C5))
-
-
-class _Scalars(NamedTuple):
-    """The parameters' scalars, 0-d arrays (see _ZERO)."""
-
-    inv_width: np.ndarray  # 1 / chunk_width
-    f_min: np.ndarray
-    m2: np.ndarray  # m_h^2
-    inv_m2: np.ndarray  # 1 / m_h^2
-    m_d_m2: np.ndarray  # M_D / m_h^2
-    still2: np.ndarray  # (STILL_FRACTION m_h)^2
-
-
-@lru_cache(maxsize=16)
-def _scalars(m_h: float, f_min: float, width: float) -> _Scalars:
-    return _Scalars(*(np.array(float(v)) for v in (
-        1.0 / width, f_min, m_h * m_h, 1.0 / (m_h * m_h), M_D / (m_h * m_h),
-        (STILL_FRACTION * m_h) ** 2)))
-
-
 @lru_cache(maxsize=16)
 def _node_weights(n: int, width: float, n_o: int) -> np.ndarray:
     """The Gauss-Legendre weights times chunk_width / 2 (dtau per unit chunk), over n_o."""
