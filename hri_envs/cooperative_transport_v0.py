@@ -102,8 +102,9 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from hri_envs.cell import WorkCell
 from hri_envs.core import CELL_FIELD_MIN, Rates, SafetySpec, TickRecord, TransportCore
 from hri_envs.errors import ConfigurationError, StateError
-from hri_envs.human import MAX_WALKING_SPEED, HumanState
+from hri_envs.human import MAX_WALKING_SPEED
 from hri_envs.sim import CameraSpec
+from hri_envs.skeleton import HumanState
 from hri_envs.views import (
     C_DOT_BOUND,
     FIELD_CLIP,

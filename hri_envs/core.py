@@ -22,10 +22,11 @@ from hri_envs.cell import WorkCell
 from hri_envs.clik import Clik, ClikGains, ClikTerms
 from hri_envs.errors import ConfigurationError, StateError
 from hri_envs.formation import initial_configuration
-from hri_envs.human import BONES, HumanState, ScriptedHuman, VelocityHuman
+from hri_envs.human import ScriptedHuman, VelocityHuman
 from hri_envs.kinematics import KinematicsResult, forward_kinematics
 from hri_envs.robot import RobotDynamicsParams, RobotLimits
 from hri_envs.sim import BulletWorld, Capsule
+from hri_envs.skeleton import BONES, HumanState
 from hri_envs.task import NominalTrajectory, analytic_pose, scaled_reference, task_jacobian
 from shields.field import evaluate_field
 from shields.state import ShieldState

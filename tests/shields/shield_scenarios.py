@@ -29,8 +29,9 @@ import numpy as np
 from agents.policies import AdversarialPolicy, PaperController, RandomPolicy
 from hri_envs.cell import WorkCell
 from hri_envs.core import PAPER_FIELD_MIN
-from hri_envs.human import MAX_WALKING_SPEED, POINT_NAMES
+from hri_envs.human import MAX_WALKING_SPEED
 from hri_envs.robot import RobotLimits
+from hri_envs.skeleton import POINT_NAMES
 from hri_envs.task import POSE_DIM, NominalTrajectory
 from hri_envs.transport_env import CooperativeTransportEnv
 from shields.cbf import CBFParams
