@@ -90,7 +90,6 @@ from the generator seeded by ``reset(seed=...)``.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -103,18 +102,19 @@ from hri_envs.cell import WorkCell
 from hri_envs.core import CELL_FIELD_MIN, Rates, SafetySpec, TickRecord, TransportCore
 from hri_envs.errors import ConfigurationError, StateError
 from hri_envs.human import MAX_WALKING_SPEED
+from hri_envs.human_views import (
+    HUMAN_GOAL_STATION,
+    HUMAN_OBS_DIM,
+    HumanRewardWeights,
+    goal_distance,
+    human_observation,
+    human_observation_bounds,
+    human_reward_terms,
+)
 from hri_envs.sim import CameraSpec
-from hri_envs.skeleton import HumanState
 from hri_envs.views import (
-    C_DOT_BOUND,
-    FIELD_CLIP,
-    HUMAN_SPEED_BOUND,
-    MARGIN_CLIP,
     N_ACTION,
     OBS_DIM,
-    POSITION_BOUND,
-    PROGRESS_BOUND,
-    VELOCITY_BOUND,
     RewardWeights,
     delta_u_scale,
     is_terminal,
@@ -148,23 +148,12 @@ HUMAN = "human"
 HUMAN_MODES = ("scripted", "agent", "none")
 HUMAN_REWARDS = ("adversarial", "cooperative")
 _CORE_HUMAN = {"scripted": "scripted", "agent": "velocity", "none": "none"}
-HUMAN_GOAL_STATION = "BS2"
 JOINTS_PER_ROBOT = 8
-HUMAN_OBS_DIM = 28
 HUMAN_SPEED_MAX = MAX_WALKING_SPEED
-DISTANCE_CLIP = (-1.0, 10.0)
 DEFAULT_MAX_CYCLES = 1500  # 150 s at the default policy rate, as the Gymnasium env
 N_ROBOTS_DEFAULT = 3
 ROBOT_OBS_DIM = OBS_DIM + N_ROBOTS_DEFAULT
 STATE_DIM = OBS_DIM + HUMAN_OBS_DIM
-
-
-@dataclass(frozen=True)
-class HumanRewardWeights:
-    """Weights of the cooperative human's reward (m walked towards BS2; contact flag)."""
-
-    progress: float = 1.0
-    contact: float = 10.0
 
 
 class CooperativeTransportParallelEnv(ParallelEnv):
@@ -256,7 +245,7 @@ class CooperativeTransportParallelEnv(ParallelEnv):
         team_low, team_high = team_observation_bounds(self.core)
         robot_low = np.concatenate([team_low, np.zeros(n, np.float32)])
         robot_high = np.concatenate([team_high, np.ones(n, np.float32)])
-        self._human_low, self._human_high = _human_view_bounds(self.core)
+        self._human_low, self._human_high = human_observation_bounds(self.core)
         self.observation_spaces: dict[str, spaces.Box] = {
             **{a: spaces.Box(robot_low, robot_high, (OBS_DIM + n,), np.float32)
                for a in self.robot_agents},
@@ -463,49 +452,18 @@ class CooperativeTransportParallelEnv(ParallelEnv):
         return np.clip(a, space.low, space.high)
 
     def _goal_distance(self) -> float:
-        h = self.core.human_state
-        return np.nan if h is None else float(np.linalg.norm(self._goal - h.pelvis_xy))
+        return goal_distance(self.core, self._goal)
 
     def _human_reward_terms(
         self, records: list[TickRecord], goal_before: float
     ) -> dict[str, float]:
         if HUMAN not in self.possible_agents:
             return {}
-        if self.human_reward == "adversarial":
-            f_min = self.core.safety.field_min
-            margins = np.clip(
-                [(r.safety_field - f_min) / f_min for r in records], *MARGIN_CLIP
-            )
-            return {"margin": -float(np.mean(margins))}
-        w = self.human_reward_weights
-        return {
-            "progress": w.progress * (goal_before - self._goal_distance()),
-            "contact": -w.contact * float(any(r.contact for r in records)),
-        }
+        return human_reward_terms(self.core, records, self.human_reward,
+                                  self.human_reward_weights, self._goal, goal_before)
 
     def _human_view(self) -> np.ndarray:
-        """The human's observation (28,) float32; zeros without a human."""
-        core = self.core
-        h: HumanState | None = core.human_state
-        if h is None:
-            return np.zeros(HUMAN_OBS_DIM, dtype=np.float32)
-        f_min = core.safety.field_min
-        pelvis = np.asarray(h.pelvis_xy)
-        view = np.concatenate(
-            [
-                pelvis,
-                h.pelvis_velocity,
-                core.centroid - np.array([pelvis[0], pelvis[1], 0.0]),
-                (core.q[:, :2] - pelvis).reshape(-1),
-                core.qd[:, :2].reshape(-1),
-                self._goal - pelvis,
-                [core.c / core.trajectory.duration, core.c_dot],
-                [np.clip((core.field_value - f_min) / f_min, *MARGIN_CLIP)],
-                np.clip(core.field_per_robot / f_min, *FIELD_CLIP),
-                [np.clip(core.min_distance, *DISTANCE_CLIP)],
-            ]
-        )
-        return np.clip(view.astype(np.float32), self._human_low, self._human_high)
+        return human_observation(self.core, self._goal, self._human_low, self._human_high)
 
     def _observations(self) -> dict[str, np.ndarray]:
         team = team_observation(self.core)
@@ -528,22 +486,6 @@ class CooperativeTransportParallelEnv(ParallelEnv):
             for name, value in human_terms.items():
                 infos[HUMAN][f"reward_human_{name}"] = value
         return infos
-
-
-def _human_view_bounds(core: TransportCore) -> tuple[np.ndarray, np.ndarray]:
-    """(low, high) of the human's view (28,) float32, the team observation's bounds' kin."""
-    n = core.n_robots
-    blocks = [
-        (2, POSITION_BOUND), (2, HUMAN_SPEED_BOUND), (3, POSITION_BOUND),
-        (2 * n, POSITION_BOUND), (2 * n, VELOCITY_BOUND), (2, POSITION_BOUND),
-    ]
-    low = [np.full(size, -bound) for size, bound in blocks]
-    high = [np.full(size, bound) for size, bound in blocks]
-    low += [[PROGRESS_BOUND[0], -C_DOT_BOUND], [MARGIN_CLIP[0]], np.full(n, FIELD_CLIP[0]),
-            [DISTANCE_CLIP[0]]]
-    high += [[PROGRESS_BOUND[1], C_DOT_BOUND], [MARGIN_CLIP[1]], np.full(n, FIELD_CLIP[1]),
-             [DISTANCE_CLIP[1]]]
-    return (np.concatenate(low).astype(np.float32), np.concatenate(high).astype(np.float32))
 
 
 def _check_max_cycles(max_cycles: Any) -> int:
