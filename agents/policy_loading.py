@@ -43,11 +43,11 @@ def model_file(spec: str) -> Path:
 def load_sb3_model(path: Path) -> Policy:
     """Load ``path`` as a PPO, then a SAC model; check that its spaces fit the env.
 
-    Goes through :func:`agents.train.load_policy`, which also applies the
+    Goes through :func:`agents.saved_policy.load_policy`, which also applies the
     ``vecnormalize.pkl`` saved beside a trained model.
     """
     try:
-        from agents.train import load_policy
+        from agents.saved_policy import load_policy
     except ImportError as exc:
         raise InputError(
             f"loading a model needs stable-baselines3 and torch ({exc.name} is missing): "

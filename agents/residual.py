@@ -4,11 +4,11 @@
 the base policy's action for the current observation (the paper's controller by
 default) and the sum, clipped to the box, goes to the wrapped env. A zero
 residual is the base policy exactly, so an agent trained from a zero-mean
-initial policy (``agents.train.start_at_nominal``) starts as the baseline and
+initial policy (``agents.sb3_model.start_at_nominal``) starts as the baseline and
 learning can only improve on it from there. Behind the shield, the wrapper sits
 outside :class:`shields.CBFShield`: the shield filters the sum.
 
-:func:`agents.train.load_policy` applies the same sum to a saved residual
+:func:`agents.saved_policy.load_policy` applies the same sum to a saved residual
 model (it finds :data:`RESIDUAL_FILE` beside it), so the agent runs as a policy
 on raw observations.
 """

@@ -18,9 +18,10 @@ always). What it writes in ``out_dir``::
     checkpoints/            CheckpointCallback's models
     logs/                   SB3 logger output (progress.csv, TensorBoard events)
 
-:func:`load_policy` turns a saved run back into an object with SB3's
-``predict`` that takes raw env observations (it applies the saved
-normalisation), for :mod:`agents.rollout` and the comparison.
+The model's pieces (algorithms, defaults, the observation scaling inside the
+policy) are in :mod:`agents.sb3_model`; :func:`load_policy`
+(:mod:`agents.saved_policy`, also importable from here) turns a saved run back
+into an object with SB3's ``predict`` on raw env observations.
 
 Example::
 
@@ -36,7 +37,6 @@ import importlib.util
 import math
 import numbers
 import os
-import pickle
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -44,9 +44,6 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
-import torch as th
-from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import (
     BaseCallback,
@@ -56,22 +53,37 @@ from stable_baselines3.common.callbacks import (
 )
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
 from agents.errors import InputError
 from agents.residual import (
     BASE_POLICIES,
     ResidualAction,
-    make_base_policy,
-    read_residual_base,
-    residual_sum,
     write_residual_file,
+)
+from agents.saved_policy import (  # noqa: F401  (load_policy: part of this module's API)
+    MODEL_FILE,
+    VECNORMALIZE_FILE,
+    TrainedPolicy,
+    load_policy,
+)
+from agents.sb3_model import (  # noqa: F401  (re-exported: saved models name agents.train's)
+    ALGO_DEFAULTS,
+    ALGORITHMS,
+    LOG_STD_INIT,
+    OBS_CLIP,
+    OBS_SCALE_SLICES,
+    PPO_DEFAULTS,
+    SAC_DEFAULTS,
+    TRANSPORT_OBS_SHAPE,
+    ScaledObservation,
+    build_model,
+    start_at_nominal,
+    transport_obs_scale,
 )
 from agents.training_safety import DEFAULT_LOG_FREQ, SAFETY_CSV, SafetyCallback
 
 DEFAULT_ENV_ID = "hri_envs/CooperativeTransport-v0"
-ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
 MAX_ENVS_PER_CPU = 4  # n_envs above os.cpu_count() * this is refused
 EVAL_SEED_OFFSET = 10_000  # the evaluation env's seed is seed + this
 DEFAULT_EVAL_EPISODES = 3
@@ -86,47 +98,6 @@ TRAIN_ENV_KWARGS: dict[str, Any] = {
     "max_episode_time": 20.0, "policy_hz": 10.0, "terminate_on_contact": False,
 }
 
-# Fixed observation scales (divide) per slice of the CooperativeTransport-v0 layout
-# (hri_envs.transport_env): everything of order 1 for the MLP, inside the policy, so
-# a saved model runs on raw env observations with nothing but ``PPO.load``.
-OBS_SCALE_SLICES: tuple[tuple[int, int, float], ...] = (
-    (0, 18, 1.0),  # arm joints (rad)
-    (18, 24, 1.0),  # platform x, y relative to the load centroid (m)
-    (24, 48, 1.0),  # joint velocities
-    (48, 50, 1.0),  # c / T, c_dot
-    (50, 68, 50.0),  # tracking error (mm, mrad)
-    (68, 113, 3.0),  # human points relative to the load centroid (m)
-    (113, 115, 1.0),  # human pelvis velocity (m/s)
-    (115, 119, 3.0),  # safety margin and per-robot field ratios (clipped to <= 10)
-)
-OBS_CLIP = 10.0  # scaled observations are clipped to +-OBS_CLIP
-
-# PPO's initial Gaussian has std exp(LOG_STD_INIT) around a near-zero mean. A zero
-# action holds c_dot = 1 (the nominal plan) and delta_u = 0, so a small initial
-# std starts exploration near the paper's controller instead of a c_dot random walk.
-LOG_STD_INIT = -1.5
-PPO_DEFAULTS: dict[str, Any] = {
-    "n_steps": 512,
-    "batch_size": 128,
-    "n_epochs": 10,
-    "learning_rate": 3e-4,
-    "gamma": 0.99,
-    "gae_lambda": 0.95,
-    "clip_range": 0.2,
-    "policy_kwargs": {"net_arch": [64, 64], "log_std_init": LOG_STD_INIT},
-}
-SAC_DEFAULTS: dict[str, Any] = {
-    "buffer_size": 100_000,
-    "learning_starts": 1_000,
-    "batch_size": 256,
-    "train_freq": 1,
-    "gradient_steps": 1,
-    "policy_kwargs": {"net_arch": [256, 256]},
-}
-ALGO_DEFAULTS: dict[str, dict[str, Any]] = {"ppo": PPO_DEFAULTS, "sac": SAC_DEFAULTS}
-TRANSPORT_OBS_SHAPE = (OBS_SCALE_SLICES[-1][1],)
-MODEL_FILE = "model.zip"
-VECNORMALIZE_FILE = "vecnormalize.pkl"
 
 
 @dataclass(frozen=True)
@@ -249,42 +220,6 @@ def check_train_args(algo: str, timesteps: Any, n_envs: Any, eval_freq: Any,
     return name
 
 
-# ---------------------------------------------------------------------------- policy
-def transport_obs_scale() -> tuple[float, ...]:
-    """The per-entry divisors of :data:`OBS_SCALE_SLICES` as one tuple (length 119)."""
-    scale = np.ones(TRANSPORT_OBS_SHAPE[0])
-    for start, stop, value in OBS_SCALE_SLICES:
-        scale[start:stop] = value
-    return tuple(float(v) for v in scale)
-
-
-class ScaledObservation(BaseFeaturesExtractor):
-    """Features = clip(obs / scale, -clip, +clip): fixed scaling inside the policy.
-
-    Unlike ``VecNormalize``'s running statistics, the scaling is part of the
-    saved model, so ``PPO.load(path).predict(raw_obs)`` is the trained policy.
-
-    Args:
-        observation_space: a flat Box.
-        scale: one positive divisor per observation entry.
-        clip: bound of the scaled features.
-    """
-
-    def __init__(self, observation_space: gym.spaces.Box, scale: tuple[float, ...],
-                 clip: float = OBS_CLIP) -> None:
-        n = int(np.prod(observation_space.shape))
-        super().__init__(observation_space, features_dim=n)
-        divisors = np.asarray(scale, dtype=np.float32)
-        if divisors.shape != (n,) or not np.all(divisors > 0):
-            raise ValueError(f"scale must hold {n} positive numbers, got shape {divisors.shape}")
-        self.register_buffer("inv_scale", th.as_tensor(1.0 / divisors))
-        self.clip = float(clip)
-
-    def forward(self, observations: th.Tensor) -> th.Tensor:
-        scaled = th.flatten(observations, start_dim=1) * self.inv_scale
-        return th.clamp(scaled, -self.clip, self.clip)
-
-
 # ---------------------------------------------------------------------------- building
 def make_vec_env(factories: list[EnvFactory], seed: int) -> VecEnv:
     """DummyVecEnv for one factory, SubprocVecEnv for several; env i seeded ``seed + i``."""
@@ -326,40 +261,6 @@ class TqdmProgressCallback(BaseCallback):
     def _on_training_end(self) -> None:
         self._bar.refresh()
         self._bar.close()
-
-
-def start_at_nominal(model: BaseAlgorithm) -> None:
-    """Zero the actor's output layer: the initial mean action is 0 exactly.
-
-    With a residual agent (the default) the zero action is the base policy, the
-    paper's controller; without, in ``CooperativeTransport-v0`` it holds c_dot at
-    its initial 1 and adds no delta_u: the nominal plan. Exploration then starts
-    around it instead of around a random bias (the default init gives a mean
-    c_ddot of a few tenths of a s/s^2, a drift of c_dot by several units over an
-    episode).
-    """
-    policy = model.policy
-    head = policy.action_net if hasattr(policy, "action_net") else policy.actor.mu
-    with th.no_grad():
-        head.weight.zero_()
-        head.bias.zero_()
-
-
-def _build_model(name: str, env: VecEnv, seed: int, algo_kwargs: Mapping[str, Any] | None,
-                 scale_obs: bool, nominal_init: bool, verbose: int) -> BaseAlgorithm:
-    kwargs = {**ALGO_DEFAULTS[name], **dict(algo_kwargs or {})}
-    policy_kwargs = dict(kwargs.get("policy_kwargs") or {})
-    if scale_obs and env.observation_space.shape == TRANSPORT_OBS_SHAPE:
-        policy_kwargs.setdefault("features_extractor_class", ScaledObservation)
-        policy_kwargs.setdefault("features_extractor_kwargs", {"scale": transport_obs_scale()})
-    kwargs["policy_kwargs"] = policy_kwargs
-    if name == "ppo":
-        # a rollout of n_steps * n_envs samples must hold at least one minibatch
-        kwargs["batch_size"] = min(kwargs["batch_size"], kwargs["n_steps"] * env.num_envs)
-    model = ALGORITHMS[name]("MlpPolicy", env, seed=seed, device="cpu", verbose=verbose, **kwargs)
-    if nominal_init:
-        start_at_nominal(model)
-    return model
 
 
 def _callbacks(out: Path, eval_env: VecEnv | None, *, n_envs: int, eval_freq: int,
@@ -487,7 +388,7 @@ def train(
             eval_env = VecNormalize(eval_env, training=False, norm_obs=normalize_obs,
                                     norm_reward=False)
     try:
-        model = _build_model(
+        model = build_model(
             name, train_env, seed, algo_kwargs, scale_obs, nominal_init, verbose
         )
         model.set_logger(configure(str(out / "logs"), _logger_formats(verbose)))
@@ -532,70 +433,3 @@ def _save(model: BaseAlgorithm, out: Path, name: str, common: dict[str, Any], se
         intervention_steps=tally.intervention_steps, mean_correction=tally.mean_correction,
         eval_mean_reward=eval_reward if math.isfinite(eval_reward) else math.nan,
     )
-
-
-# ---------------------------------------------------------------------------- load
-class TrainedPolicy:
-    """A saved SB3 model as a policy on raw env observations (SB3's ``predict``).
-
-    Applies the saved ``VecNormalize`` observation statistics, if any, before
-    the model, and adds the base policy's action (on the raw observation) for a
-    residual model; the model itself stays reachable as ``.model``.
-    """
-
-    def __init__(self, model: BaseAlgorithm, obs_normalizer: VecNormalize | None = None,
-                 residual_base: str | None = None) -> None:
-        self.model = model
-        self.obs_normalizer = obs_normalizer
-        self.residual_base = residual_base
-        self._base = None if residual_base is None else make_base_policy(residual_base)
-
-    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:
-        raw = np.asarray(observation, dtype=np.float32)
-        obs = raw
-        if self.obs_normalizer is not None:
-            obs = self.obs_normalizer.normalize_obs(raw).astype(np.float32)
-        action, state = self.model.predict(obs, state, episode_start, deterministic)
-        if self._base is not None:
-            space = self.model.action_space
-            action = residual_sum(self._base.predict(raw)[0], action, space.low, space.high)
-        return action, state
-
-
-def load_policy(model_path: str | os.PathLike[str], algo: str = "ppo",
-                vecnormalize_path: str | os.PathLike[str] | None = None) -> TrainedPolicy:
-    """Load a model saved by :func:`train` (its normalisation, its residual base) as a policy.
-
-    Args:
-        model_path: ``model.zip`` (or a checkpoint / ``best_model.zip``).
-        algo: "ppo" or "sac".
-        vecnormalize_path: ``vecnormalize.pkl``; None looks for one beside the model
-            and in its parent directory (for ``best/`` and ``checkpoints/``).
-
-    Raises:
-        InputError: unknown algorithm or a missing file.
-    """
-    name = str(algo).lower()
-    if name not in ALGORITHMS:
-        raise InputError(f"unknown algorithm {algo!r}; choose one of: {', '.join(ALGORITHMS)}")
-    path = Path(model_path)
-    if not path.is_file():
-        raise InputError(f"no model file at {str(path)!r}")
-    model = ALGORITHMS[name].load(path, device="cpu")
-    if vecnormalize_path:
-        vn_path = Path(vecnormalize_path)
-    else:  # beside model.zip, or one level up for best/ and checkpoints/
-        candidates = [d / VECNORMALIZE_FILE for d in (path.parent, path.parent.parent)]
-        vn_path = next((c for c in candidates if c.is_file()), candidates[0])
-    normalizer = None
-    if vn_path.is_file():
-        with vn_path.open("rb") as fh:
-            normalizer = pickle.load(fh)  # VecNormalize without its venv: statistics only
-    elif vecnormalize_path:
-        raise InputError(f"no VecNormalize file at {str(vn_path)!r}")
-    try:
-        base = read_residual_base(path)
-    except ValueError as exc:
-        raise InputError(str(exc)) from None
-    return TrainedPolicy(model, normalizer, residual_base=base)
