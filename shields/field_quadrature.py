@@ -174,7 +174,7 @@ def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) ->
     ee, vv_rev = seg_part[n_pair], seg_part[n_pair + 1: n_pair + 4]  # vv2, vv1, vv0
     bern = seg_part[n_pair + 3: n_pair + 6]  # v0.v0, v0.v1, v1.v1
     rate = mode != "value"
-    ends_tau, wq, grading = _rule(prm.nodes, prm.chunk_width)
+    ends_tau, _, grading = _rule(prm.nodes, prm.chunk_width)
     # |pdot|^2 = (1 - s)^2 v0.v0 + 2 s (1 - s) v0.v1 + s^2 v1.v1 >= min(v0.v0, v0.v1,
     # v1.v1) on [0, 1]: if that is m_h^2 or more, no point is slow
     fast = float(np.minimum.reduce(bern, axis=None)) >= prm.m_h * prm.m_h
@@ -378,6 +378,7 @@ def _half_index(n: int) -> np.ndarray:
 
 @lru_cache(maxsize=16)
 def _row_offsets(n_rows: int, n_p: int) -> np.ndarray:
+    """0, n_p, 2 n_p, ... as a column: row k's bins in _pair_sums' flat bincount."""
     out = n_p * np.arange(n_rows)[:, None]
     out.flags.writeable = False
     return out
