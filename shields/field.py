@@ -194,15 +194,22 @@ def evaluate_field(
     human_p: np.ndarray, human_v: np.ndarray, human_a: np.ndarray, *,
     m_h: float = M_H_DEFAULT, f_min: float = F_MIN_DEFAULT,
     nodes: int = NODES_DEFAULT, chunk_width: float = CHUNK_WIDTH_DEFAULT,
+    gated: bool = True,
 ) -> FieldEvaluation:
     """F-bar (eq. 19), F-bar_i (eq. 18) and the affine form of dF-bar/dt in one pass.
 
     Since pddot(s) = (1 - s) a0 + s a1, the s-integral of eq. 20 folds into weights on
     the endpoint accelerations: dF-bar/dt = sum(W0 * a0) + sum(W1 * a1) + w.
+
+    ``gated=False`` drops the speed gate (m = 1 at every speed, f = d + tanh(ddot)): the
+    ungated field F-hat. Every local f is at least d + tanh(ddot) wherever m < 1 and
+    tanh(ddot) <= f_min, so F-hat bounds F-bar from below there, and its rate depends on
+    the robots' acceleration even at rest (docs/SHIELD.md).
     """
     prm = _params(m_h, f_min, nodes, chunk_width)
     seg, hum = _inputs((seg_p0, seg_p1, seg_v0, seg_v1), (human_p, human_v, human_a), _SEG)
-    sums, pair, atoms, n_alpha, n_nodes = _integrate(seg, hum[3:], prm, "affine")
+    sums, pair, atoms, n_alpha, n_nodes = _integrate(seg, hum[3:], prm, "affine",
+                                                     gated=bool(gated))
     n_robots, n_links, n_o = seg.shape[0], seg.shape[1], hum.shape[1]
     n_s, n_p = n_robots * n_links, n_robots * n_links * n_o
     # the last row (the 1/d part of the rate) is in row 1

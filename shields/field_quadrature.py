@@ -141,7 +141,8 @@ def _pieces(vv: np.ndarray, v1v1: np.ndarray, k: _Scalars, grading: np.ndarray) 
             int(counts[0]), int(counts[0] + counts[1]))
 
 
-def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) -> tuple:
+def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str,
+               gated: bool = True) -> tuple:
     """Chunk sums of the field's integrands, for seg (N, L, 3 k): p0, p1, v0, v1 and, for
     the direct rate, a0, a1, side by side; hum (9, n_o): positions, velocities,
     accelerations, one coordinate a row (centred in place). Returns (rows, pair of each
@@ -159,6 +160,9 @@ def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) ->
 
     Chunks come in groups, one group per piece and human point, in that order: with
     every segment one fast piece, a group is a pair (segment, human point).
+
+    ``gated=False`` sets m = 1 at every speed (no speed gate): the integrand is then
+    d + tanh(ddot), the ungated field that the shield uses as a lower bound (shields.field).
     """
     tab_def = TABLES[mode]
     n_s, n_o = seg.shape[0] * seg.shape[1], hum.shape[1]
@@ -177,7 +181,8 @@ def _integrate(seg: np.ndarray, hum: np.ndarray, prm: FieldParams, mode: str) ->
     ends_tau, _, grading = _rule(prm.nodes, prm.chunk_width)
     # |pdot|^2 = (1 - s)^2 v0.v0 + 2 s (1 - s) v0.v1 + s^2 v1.v1 >= min(v0.v0, v0.v1,
     # v1.v1) on [0, 1]: if that is m_h^2 or more, no point is slow
-    fast = float(np.minimum.reduce(bern, axis=None)) >= prm.m_h * prm.m_h
+    # ungated (m = 1 everywhere, the shield's lower bound F-hat) takes the fast path too
+    fast = not gated or float(np.minimum.reduce(bern, axis=None)) >= prm.m_h * prm.m_h
     pieces = None if fast else _pieces(vv_rev[::-1], bern[2], k, grading)
     # the pair columns, then per group: tau at the piece's ends in units of
     # chunk_width and the lower end of its first grid cell (see below), and with slow
