@@ -178,7 +178,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     print(f"{args.algo.upper()} shield={args.shield}: {result.timesteps} steps in "
           f"{result.wall_time_s:.0f} s, {result.episodes} episodes, recent return "
           f"{result.recent_return:.2f}, violation ticks {result.violation_ticks} "
-          f"(robot-caused {result.robot_caused_violation_ticks})")
+          f"(robot-caused {result.robot_caused_violation_ticks}, of them unavoidable "
+          f"{result.unavoidable_violation_ticks}), contact ticks with moving robots "
+          f"{result.moving_contact_ticks}")
     _print_files({"model": result.model_path, "safety": result.safety_csv_path})
     return EXIT_OK
 

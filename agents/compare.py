@@ -35,7 +35,7 @@ POLICY_HZ = 10.0  # the env's default policy rate
 EPISODE_TIME_CAP_S = 150.0  # the env's default truncation
 BOOTSTRAP_RESAMPLES = 2000
 CONFIDENCE = 0.95
-ARMS: tuple[str, ...] = ("unshielded", "shielded")
+ARMS: tuple[str, ...] = ("shielded", "unshielded")  # the order of every table
 
 # (column, label) of each per-episode metric, in table order.
 METRICS: tuple[tuple[str, str], ...] = (
@@ -43,11 +43,16 @@ METRICS: tuple[tuple[str, str], ...] = (
     ("completion_time_s", "task completion time (s)"),
     ("violation_ticks", "violation ticks"),
     ("robot_caused_violation_ticks", "robot-caused violation ticks"),
+    ("unavoidable_violation_ticks", "  of them unavoidable"),
+    ("contact_ticks", "contact ticks"),
+    ("moving_contact_ticks", "contact ticks with moving robots"),
     ("min_field_margin", "min F-bar - F-bar_min"),
     ("min_distance_m", "min human-robot distance (m)"),
     ("time_c_dot_below_1_s", "time with c_dot < 1 (s)"),
-    ("fallback_ticks", "shield fallback ticks"),
-    ("failed", "failure rate (robot-caused violation)"),
+    ("relaxed_ticks", "shield relaxed ticks (QP infeasible: stop)"),
+    ("stopped_ticks", "shield stopped ticks (stop holds)"),
+    ("fallback_ticks", "shield fallback ticks (solver failed: stop)"),
+    ("failed", "failure rate (avoidable robot-caused or moving contact)"),
 )
 EPISODE_COLUMNS: tuple[str, ...] = (
     "policy", "episode", "seed", "arm", *(key for key, _ in METRICS), "sim_time_s",
@@ -103,8 +108,12 @@ class EpisodeRecord:
             "return": m.episode_return, "completion_time_s": m.completion_time_s,
             "violation_ticks": m.violation_ticks,
             "robot_caused_violation_ticks": m.robot_caused_violation_ticks,
+            "unavoidable_violation_ticks": m.unavoidable_violation_ticks,
+            "contact_ticks": m.contact_ticks, "moving_contact_ticks": m.moving_contact_ticks,
             "min_field_margin": m.min_field_margin, "min_distance_m": m.min_distance_m,
-            "time_c_dot_below_1_s": m.time_c_dot_below_1_s, "fallback_ticks": m.fallback_ticks,
+            "time_c_dot_below_1_s": m.time_c_dot_below_1_s,
+            "relaxed_ticks": m.relaxed_ticks, "stopped_ticks": m.stopped_ticks,
+            "fallback_ticks": m.fallback_ticks,
             "failed": float(m.failed), "sim_time_s": m.sim_time_s,
             "torque_saturations": m.torque_saturations,
         }

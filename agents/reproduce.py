@@ -66,9 +66,10 @@ P99 = 99.0
 
 TICK_COLUMNS: tuple[str, ...] = (
     "t", "safety_field", "safety_field_min", "c", "c_dot", "c_ddot", "min_distance", "cost",
-    "violation", "robot_caused_violation", "task_progress", "tracking_error_pos",
+    "violation", "robot_caused_violation", "unavoidable_violation", "contact",
+    "moving_contact", "task_progress", "tracking_error_pos",
     "torque_saturations", "shield_status", "shield_slack", "shield_correction",
-    "shield_filter_time_s", "shield_active",
+    "shield_filter_time_s", "shield_active", "shield_reason",
 )
 
 
@@ -204,6 +205,9 @@ class RunResult:
             "min_field_margin": m.min_field_margin,
             "violation_ticks": m.violation_ticks,
             "robot_caused_violation_ticks": m.robot_caused_violation_ticks,
+            "unavoidable_violation_ticks": m.unavoidable_violation_ticks,
+            "contact_ticks": m.contact_ticks,
+            "moving_contact_ticks": m.moving_contact_ticks,
             "min_distance_m": m.min_distance_m,
             "time_c_dot_below_1_s": m.time_c_dot_below_1_s,
             "slowdown_windows_s": self.slowdown_windows(),
@@ -241,6 +245,9 @@ def tick_row(step: Step) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.nda
         "cost": info["cost"],
         "violation": int(info["violation_ticks"] > 0),
         "robot_caused_violation": int(info["robot_caused_violation"]),
+        "unavoidable_violation": int(info["unavoidable_violation_ticks"] > 0),
+        "contact": int(info["contact_ticks"] > 0),
+        "moving_contact": int(info["moving_contact_ticks"] > 0),
         "task_progress": info["task_progress"],
         "tracking_error_pos": info["tracking_error_pos"],
         "torque_saturations": info["torque_saturations"],
@@ -249,6 +256,7 @@ def tick_row(step: Step) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.nda
         "shield_correction": math.nan if shield is None else shield["correction"],
         "shield_filter_time_s": math.nan if shield is None else shield["filter_time_s"],
         "shield_active": "" if shield is None else ";".join(shield["active"]),
+        "shield_reason": "" if shield is None else (shield["reason"] or ""),
     }
     for r in range(qdd.shape[0]):
         for j, joint in enumerate(BASE_JOINTS):
@@ -343,6 +351,13 @@ def _status_text(counts: dict[str, int]) -> str:
     return " ".join(f"{k}={v}" for k, v in counts.items() if v or k == NO_SHIELD_STATUS)
 
 
+def _stop_text(run: RunResult) -> str:
+    m = run.metrics
+    if not m.shielded:
+        return "-"
+    return f"{m.relaxed_ticks:.0f} / {m.stopped_ticks:.0f} / {m.fallback_ticks:.0f}"
+
+
 def summary_table(runs: tuple[RunResult, ...]) -> str:
     """The printed table: one metric per line, one column per run."""
     lines: list[tuple[str, Callable[[RunResult], str]]] = [
@@ -351,6 +366,9 @@ def summary_table(runs: tuple[RunResult, ...]) -> str:
         ("min F-bar - F-bar_min", lambda r: fmt(r.metrics.min_field_margin, 3)),
         ("violation ticks", lambda r: fmt(r.metrics.violation_ticks)),
         ("robot-caused violation ticks", lambda r: fmt(r.metrics.robot_caused_violation_ticks)),
+        ("  of them unavoidable", lambda r: fmt(r.metrics.unavoidable_violation_ticks)),
+        ("contact ticks (with moving robots)",
+         lambda r: f"{r.metrics.contact_ticks} ({r.metrics.moving_contact_ticks})"),
         ("min human-robot distance (m)", lambda r: fmt(r.metrics.min_distance_m, 3)),
         ("time with c_dot < 1 (s)", lambda r: fmt(r.metrics.time_c_dot_below_1_s, 2)),
         ("  windows (s)", lambda r: _windows_text(r.slowdown_windows())),
@@ -359,6 +377,7 @@ def summary_table(runs: tuple[RunResult, ...]) -> str:
         ("accel-bound violations", lambda r: fmt(r.accel.violations)),
         ("ticks with a base joint at bound", lambda r: fmt(r.accel.base_at_bound_ticks)),
         ("torque-clipped joint-steps", lambda r: fmt(r.metrics.torque_saturations)),
+        ("shield relaxed / stopped / fallback ticks", _stop_text),
         ("shield status counts", lambda r: _status_text(r.metrics.status_counts)),
         ("shield tick time mean (ms)", lambda r: fmt(r.shield_time_mean_ms, 2)),
         ("shield tick time p99 (ms)", lambda r: fmt(r.shield_time_p99_ms, 2)),

@@ -158,12 +158,27 @@ def rollout(
         index += 1
 
 
+class ShieldReportError(RuntimeError):
+    """A step's ``info["shield"]`` does not account for the step's control ticks."""
+
+
 def shield_status_counts(info: dict[str, Any]) -> dict[str, int]:
-    """Ticks per shield status in one step; ``{"none": ticks}`` without a shield."""
+    """Ticks per shield status in one step; ``{"none": ticks}`` without a shield.
+
+    Raises ShieldReportError when the shield saw fewer ticks than the env ran (a shield
+    whose hook is not installed would otherwise read as all "optimal").
+    """
     shield = info.get("shield")
+    ticks = int(info["control_ticks"])
     if shield is None:
-        return {NO_SHIELD_STATUS: int(info["control_ticks"])}
-    return {s: int(shield["status_counts"][s]) for s in STATUSES}
+        return {NO_SHIELD_STATUS: ticks}
+    counts = {s: int(shield["status_counts"][s]) for s in STATUSES}
+    if sum(counts.values()) != ticks:
+        raise ShieldReportError(
+            f"info['shield'] counts {sum(counts.values())} shield ticks for {ticks} control "
+            "ticks: the shield's control hook is not installed on this env"
+        )
+    return counts
 
 
 @dataclass(frozen=True)
@@ -176,6 +191,9 @@ class EpisodeMetrics:
         sim_time_s: simulated time of the episode.
         violation_ticks: control ticks with F-bar < F-bar_min.
         robot_caused_violation_ticks: violation ticks the robots' own motion caused.
+        unavoidable_violation_ticks: the robot-caused ones a braking oracle has too.
+        contact_ticks, moving_contact_ticks: ticks with human-robot contact; those of
+            them with some joint faster than 0.01 (DESIGN.md 5).
         min_field_margin: min over ticks of F-bar - F-bar_min.
         min_distance_m: min human-robot distance (m).
         time_c_dot_below_1_s: time with c_dot < 1 - C_DOT_SLOW_TOL (measured at the end
@@ -190,6 +208,9 @@ class EpisodeMetrics:
     sim_time_s: float
     violation_ticks: int
     robot_caused_violation_ticks: int
+    unavoidable_violation_ticks: int
+    contact_ticks: int
+    moving_contact_ticks: int
     min_field_margin: float
     min_distance_m: float
     time_c_dot_below_1_s: float
@@ -197,15 +218,33 @@ class EpisodeMetrics:
     status_counts: dict[str, int]
     shielded: bool
 
+    def _status(self, name: str) -> float:
+        return float(self.status_counts.get(name, 0)) if self.shielded else math.nan
+
     @property
     def fallback_ticks(self) -> float:
-        """Protective stops of the shield; NaN for an unshielded run."""
-        return float(self.status_counts["fallback"]) if self.shielded else math.nan
+        """Ticks of the protective stop after a solver failure; NaN unshielded."""
+        return self._status("fallback")
+
+    @property
+    def relaxed_ticks(self) -> float:
+        """Ticks of the protective stop because the QP was infeasible; NaN unshielded."""
+        return self._status("relaxed")
+
+    @property
+    def stopped_ticks(self) -> float:
+        """Ticks on which the protective stop held the robots; NaN unshielded."""
+        return self._status("stopped")
+
+    @property
+    def avoidable_violation_ticks(self) -> int:
+        """Robot-caused violation ticks that are not unavoidable: the shield's failures."""
+        return self.robot_caused_violation_ticks - self.unavoidable_violation_ticks
 
     @property
     def failed(self) -> bool:
-        """Any robot-caused violation."""
-        return self.robot_caused_violation_ticks > 0
+        """An avoidable robot-caused violation or a moving contact."""
+        return self.avoidable_violation_ticks > 0 or self.moving_contact_ticks > 0
 
 
 @dataclass
@@ -222,6 +261,9 @@ class EpisodeMeter:
     sim_time_s: float = 0.0
     violation_ticks: int = 0
     robot_caused_violation_ticks: int = 0
+    unavoidable_violation_ticks: int = 0
+    contact_ticks: int = 0
+    moving_contact_ticks: int = 0
     min_field_margin: float = math.inf
     min_distance_m: float = math.inf
     time_c_dot_below_1_s: float = 0.0
@@ -238,6 +280,9 @@ class EpisodeMeter:
             self.completion_time_s = float(info["t"])
         self.violation_ticks += int(info["violation_ticks"])
         self.robot_caused_violation_ticks += int(info["robot_caused_violation_ticks"])
+        self.unavoidable_violation_ticks += int(info["unavoidable_violation_ticks"])
+        self.contact_ticks += int(info["contact_ticks"])
+        self.moving_contact_ticks += int(info["moving_contact_ticks"])
         self.min_field_margin = min(self.min_field_margin, float(info["safety_margin_min"]))
         self.min_distance_m = min(self.min_distance_m, float(info["min_distance"]))
         if info["c_dot"] < 1.0 - C_DOT_SLOW_TOL:

@@ -115,8 +115,10 @@ class TrainResult:
         episodes: training episodes finished.
         mean_return: mean return of all training episodes (NaN without any).
         recent_return: mean return of the last training episodes (NaN without any).
-        violation_ticks, robot_caused_violation_ticks: control ticks with F < F_min
-            during training, all and robot-caused.
+        violation_ticks, robot_caused_violation_ticks, unavoidable_violation_ticks:
+            control ticks with F < F_min during training: all, robot-caused, and the
+            robot-caused ones a braking oracle has too (DESIGN.md 5).
+        moving_contact_ticks: contact ticks with some joint faster than 0.01.
         intervention_steps: training steps on which the shield changed the action.
         mean_correction: mean per-step shield correction (NaN without the shield).
         eval_mean_reward: the last EvalCallback mean return (NaN if it never ran).
@@ -138,6 +140,8 @@ class TrainResult:
     recent_return: float
     violation_ticks: int
     robot_caused_violation_ticks: int
+    unavoidable_violation_ticks: int
+    moving_contact_ticks: int
     intervention_steps: int
     mean_correction: float
     eval_mean_reward: float
@@ -430,6 +434,8 @@ def _save(model: BaseAlgorithm, out: Path, name: str, common: dict[str, Any], se
         wall_time_s=wall, episodes=tally.episodes, mean_return=tally.mean_return,
         recent_return=tally.recent_return, violation_ticks=tally.violation_ticks,
         robot_caused_violation_ticks=tally.robot_caused_violation_ticks,
+        unavoidable_violation_ticks=tally.unavoidable_violation_ticks,
+        moving_contact_ticks=tally.moving_contact_ticks,
         intervention_steps=tally.intervention_steps, mean_correction=tally.mean_correction,
         eval_mean_reward=eval_reward if math.isfinite(eval_reward) else math.nan,
     )

@@ -42,8 +42,10 @@ COLUMNS: tuple[str, ...] = (
     "recent_task_progress",
     "violation_ticks",
     "robot_caused_violation_ticks",
+    "unavoidable_violation_ticks",
     "cost_steps",
     "contacts",
+    "moving_contact_ticks",
     "shield_steps",
     "intervention_steps",
     *(f"status_{s}" for s in STATUSES),
@@ -60,8 +62,10 @@ class SafetyTally:
     return_sum: float = 0.0
     violation_ticks: int = 0
     robot_caused_violation_ticks: int = 0
+    unavoidable_violation_ticks: int = 0
     cost_steps: int = 0
     contacts: int = 0
+    moving_contact_ticks: int = 0
     shield_steps: int = 0
     intervention_steps: int = 0
     correction_sum: float = 0.0
@@ -74,8 +78,10 @@ class SafetyTally:
         self.steps += 1
         self.violation_ticks += int(info.get("violation_ticks", 0))
         self.robot_caused_violation_ticks += int(info.get("robot_caused_violation_ticks", 0))
+        self.unavoidable_violation_ticks += int(info.get("unavoidable_violation_ticks", 0))
         self.cost_steps += int(info.get("cost", 0.0) > 0.0)
         self.contacts += int(bool(info.get("contact", False)))
+        self.moving_contact_ticks += int(info.get("moving_contact_ticks", 0))
         shield = info.get("shield")
         if shield is not None:
             self._add_shield(shield)
@@ -120,8 +126,10 @@ class SafetyTally:
             "recent_task_progress": progress,
             "violation_ticks": self.violation_ticks,
             "robot_caused_violation_ticks": self.robot_caused_violation_ticks,
+            "unavoidable_violation_ticks": self.unavoidable_violation_ticks,
             "cost_steps": self.cost_steps,
             "contacts": self.contacts,
+            "moving_contact_ticks": self.moving_contact_ticks,
             "shield_steps": self.shield_steps,
             "intervention_steps": self.intervention_steps,
             **{f"status_{s}": self.status_counts.get(s, 0) for s in STATUSES},

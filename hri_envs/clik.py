@@ -45,6 +45,21 @@ class ClikGains:
             if not np.isfinite(value) or value < 0:
                 raise ConfigurationError(f"ClikGains.{name} must be finite and >= 0, got {value}")
 
+    def held_step_radius(self, dt: float) -> float:
+        """Spectral radius of the CLIK error loop with qdd held over dt (task and posture).
+
+        The error e obeys e'' = -k_d e' - k_p e in continuous time; with the
+        acceleration held for one control period, (e, e') maps through
+        [[1 - k_p dt^2 / 2, dt - k_d dt^2 / 2], [-k_p dt, 1 - k_d dt]]. The loop is
+        stable iff the radius is below 1 (the paper's gains: 1.0 at 10 Hz, 0.85 at 50 Hz).
+        """
+        worst = 0.0
+        for kp, kd in ((self.k_p, self.k_d), (self.k_null_p, self.k_null_d)):
+            step = np.array([[1.0 - 0.5 * kp * dt * dt, dt - 0.5 * kd * dt * dt],
+                             [-kp * dt, 1.0 - kd * dt]])
+            worst = max(worst, float(np.max(np.abs(np.linalg.eigvals(step)))))
+        return worst
+
 
 @dataclass(frozen=True)
 class ClikTerms:

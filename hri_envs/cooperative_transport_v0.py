@@ -172,6 +172,8 @@ class CooperativeTransportParallelEnv(ParallelEnv):
         field_min: F-bar_min (default: this cell's calibrated 68; the paper's is 33).
         max_cycles: truncate after exactly this many steps.
         terminate_on_contact: end the episode when the human touches a robot.
+        clamp_time_scaling: saturate c_ddot so that 0 <= c_dot <= 1 (the plan is never
+            run backwards or faster than planned); False leaves c_dot free.
         cell: the work cell layout.
         reward_weights: weights of the task reward (robots and scaler).
         human_reward_weights: weights of the cooperative human's reward.
@@ -199,6 +201,7 @@ class CooperativeTransportParallelEnv(ParallelEnv):
         field_min: float = CELL_FIELD_MIN,
         max_cycles: int = DEFAULT_MAX_CYCLES,
         terminate_on_contact: bool = True,
+        clamp_time_scaling: bool = True,
         cell: WorkCell | None = None,
         reward_weights: RewardWeights | None = None,
         human_reward_weights: HumanRewardWeights | None = None,
@@ -230,6 +233,7 @@ class CooperativeTransportParallelEnv(ParallelEnv):
             human=_CORE_HUMAN[human],
             human_schedule=human_schedule,
             human_jitter=human_jitter,
+            clamp_time_scaling=clamp_time_scaling,
             gui=render_mode == "human",
         )
         self.metadata = {**self.metadata, "render_fps": policy_hz}

@@ -24,19 +24,24 @@ from hri_envs.errors import ConfigurationError, StateError
 from hri_envs.formation import initial_configuration
 from hri_envs.human import ScriptedHuman, VelocityHuman
 from hri_envs.kinematics import KinematicsResult, forward_kinematics
+from hri_envs.link_shapes import segment_radii
 from hri_envs.robot import RobotDynamicsParams, RobotLimits
 from hri_envs.sim import BulletWorld, Capsule
 from hri_envs.skeleton import BONES, HumanState
 from hri_envs.task import NominalTrajectory, analytic_pose, scaled_reference, task_jacobian
 from shields.field import evaluate_field
-from shields.state import ShieldState
+from shields.state import ControlCommand, ShieldState
 
-ControlFilter = Callable[[ShieldState, float, np.ndarray], tuple[float, np.ndarray]]
+#: A control filter returns a ControlCommand, or a plain (c_ddot, delta_u) pair.
+ControlFilter = Callable[
+    [ShieldState, float, np.ndarray], "ControlCommand | tuple[float, np.ndarray]"]
 HUMAN_MODES = ("scripted", "velocity", "none")
 # Bound (m) on how much closer two surfaces can be than a skeleton point is to a segment
 # axis: the platform box's half-diagonal (0.64 m), the thickest capsule (0.16 m) and half
 # the longest bone (0.22 m), with margin.
 SURFACE_SLACK = 1.2
+#: Every joint speed at most this (m/s, rad/s): the robots are stopped (DESIGN.md 5).
+STOPPED_SPEED = 0.01
 
 
 @dataclass(frozen=True)
@@ -83,12 +88,22 @@ class SafetySpec:
 
     ``field_min`` is calibrated to this cell (:data:`CELL_FIELD_MIN`), not the paper's
     :data:`PAPER_FIELD_MIN`: see its comment.
+
+    Attributes:
+        field_min, m_h, f_min: F-bar_min and the field's parameters (eq. 15).
+        violation_rtol: a tick violates when F < F_min (1 - violation_rtol).
+        robot_rate_rtol: a violating tick is robot-caused when the robots' share of
+            dF/dt (the rate with the human frozen) is below -robot_rate_rtol * F_min
+            per second: the numerical tolerance of DESIGN.md 5 (6.8e-5 /s at F_min = 68,
+            about 1e-8 of F_min per control tick; robots held still by the protective
+            stop show ~1e-10).
     """
 
     field_min: float = CELL_FIELD_MIN
     m_h: float = 0.1
     f_min: float = 0.1
     violation_rtol: float = 1e-6
+    robot_rate_rtol: float = 1e-6
 
 
 @dataclass(frozen=True)
@@ -124,6 +139,11 @@ class TickRecord:
     contact: bool
     tracking_error_pos: float
     tracking_error_rot: float
+    robots_stopped: bool = True
+    moving_contact: bool = False
+    protective_stop: bool = False
+    unavoidable_violation: bool = False
+    unavoidable_carry: bool = False
 
 
 class TransportCore:
@@ -143,12 +163,14 @@ class TransportCore:
         human_schedule: list[tuple[float, float, float]] | None = None,
         human_jitter: tuple[float, float] | None = None,
         human_policy: Callable[[float, np.ndarray], np.ndarray] | None = None,
+        clamp_time_scaling: bool = True,
         gui: bool = False,
     ) -> None:
         if human not in HUMAN_MODES:
             raise ConfigurationError(f"human must be one of {HUMAN_MODES}, got {human!r}")
         self.cell = cell or WorkCell()
         self.rates = rates or Rates()
+        self.clamp_time_scaling = bool(clamp_time_scaling)
         self.safety = safety or SafetySpec()
         self.limits = limits or RobotLimits()
         self.dynamics = dynamics or RobotDynamicsParams()
@@ -159,9 +181,17 @@ class TransportCore:
         self.n_robots = self.cell.n_robots
         self.dt = 1.0 / self.rates.control_hz
 
+        gains = clik_gains or ClikGains()
+        radius = gains.held_step_radius(self.dt)
+        if radius >= 1.0 - 1e-9:
+            raise ConfigurationError(
+                f"control_hz = {self.rates.control_hz:g} makes the CLIK loop unstable with "
+                f"its acceleration held over a period (spectral radius {radius:.3g} >= 1, "
+                "ClikGains.held_step_radius): raise control_hz"
+            )
         self.q0, self.rot_ref = initial_configuration(self.cell)
         self.j_sigma = task_jacobian(self.n_robots)
-        self.clik = Clik(self.j_sigma, self.q0, clik_gains or ClikGains())
+        self.clik = Clik(self.j_sigma, self.q0, gains)
         kin0 = forward_kinematics(self.q0, np.zeros_like(self.q0))
         pose0 = analytic_pose(
             kin0.ee_pos, kin0.ee_rot, kin0.ee_jacobian, kin0.ee_jdqd,
@@ -178,6 +208,10 @@ class TransportCore:
         self._velocity_human = VelocityHuman(start_xy) if human == "velocity" else None
         human_model = self._scripted or self._velocity_human
         capsules = () if human_model is None else _capsules(human_model)
+        # the shield's clearance capsules (shields.clearance): links and bones
+        self.seg_radius = segment_radii()
+        self.human_bones = np.array([[c.i, c.j] for c in capsules], dtype=np.intp).reshape(-1, 2)
+        self.bone_radius = np.array([c.radius for c in capsules], dtype=float)
         self.sim = BulletWorld(
             n_robots=self.n_robots,
             tau_max=self.limits.tau_max,
@@ -210,6 +244,7 @@ class TransportCore:
         else:
             self._human = None
         self._qdd = np.zeros_like(self.q0)
+        self._last_avoidable_robot_caused = False
         self._refresh(qdd_applied=self._qdd)
         self._ready = True
         self.task_complete = False
@@ -233,14 +268,25 @@ class TransportCore:
 
     # ------------------------------------------------------------------ one tick
     def tick(self, c_ddot: float, delta_u: np.ndarray) -> TickRecord:
-        """Advance one control period with the (held) policy action in physical units."""
+        """Advance one control period with the (held) policy action in physical units.
+
+        The control filter (the shield), if any, replaces the action. With
+        ``clamp_time_scaling`` the env then saturates c_ddot to keep 0 <= c_dot <= 1 at
+        the end of the tick (the plan is never run backwards or faster than planned).
+        """
         if not self._ready:
             raise StateError("call reset() before stepping")
+        command = ControlCommand(float(c_ddot), np.asarray(delta_u, dtype=float))
         if self._filter is not None:
-            c_ddot, delta_u = self._filter(self.shield_state(), c_ddot, delta_u)
+            out = self._filter(self.shield_state(), c_ddot, delta_u)
+            command = out if isinstance(out, ControlCommand) else ControlCommand(
+                float(out[0]), np.asarray(out[1], dtype=float))
+        c_ddot, delta_u = command.c_ddot, command.delta_u
+        dt = self.dt
+        if self.clamp_time_scaling:
+            c_ddot = float(np.clip(c_ddot, -self.c_dot / dt, (1.0 - self.c_dot) / dt))
         qdd_ref = self._clik.a + self._clik.b * c_ddot + delta_u
         report = self.sim.run_inner_loop(qdd_ref, self.rates.physics_per_control)
-        dt = self.dt
         self.c += self.c_dot * dt + 0.5 * c_ddot * dt**2
         self.c_dot += c_ddot * dt
         self.t += dt
@@ -248,9 +294,11 @@ class TransportCore:
             if self.human_policy is not None:
                 self._human.set_velocity(self.human_policy(self.t, self._human_state.positions))
             self._human.step(dt)
+        if self.clamp_time_scaling:  # round-off only: c_ddot was saturated above
+            self.c_dot = min(max(self.c_dot, 0.0), 1.0)
         self._refresh(qdd_applied=qdd_ref)
         self.task_complete = self.c >= self.trajectory.duration
-        return self._record(c_ddot, delta_u, qdd_ref, report.qdd_measured, report)
+        return self._record(c_ddot, delta_u, qdd_ref, report.qdd_measured, report, command)
 
     # ------------------------------------------------------------------ state
     def _refresh(self, qdd_applied: np.ndarray) -> None:
@@ -362,6 +410,9 @@ class TransportCore:
             c_ddot_max=self.action_scale.c_ddot_max,
             delta_u_max=np.asarray(self.action_scale.delta_u_max),
             m_h=self.safety.m_h, f_min=self.safety.f_min, field=self.field_eval,
+            seg_radius=self.seg_radius if h is not None else None,
+            human_bones=self.human_bones if h is not None else None,
+            bone_radius=self.bone_radius if h is not None else None,
         )
 
     def safety_state(self) -> dict[str, np.ndarray]:
@@ -388,8 +439,18 @@ class TransportCore:
     def tracking_error(self) -> np.ndarray:
         return self._clik.error
 
-    def _record(self, c_ddot, delta_u, qdd_ref, qdd_measured, report):
+    def _record(self, c_ddot, delta_u, qdd_ref, qdd_measured, report, command=None):
         violation = self._is_violation(self.field_value)
+        robot_caused = violation and self.frozen_rate < -(
+            self.safety.robot_rate_rtol * self.safety.field_min)
+        stopped = bool(np.max(np.abs(self.qd)) <= STOPPED_SPEED)
+        contact = bool(self.min_distance <= 0.0)
+        stop = command is not None and command.protective_stop
+        unavoidable = robot_caused and command is not None and command.unavoidable
+        # the tick before a clean stop's onset was certified at its start: what the human
+        # began during it, the braking oracle could not have answered earlier either
+        carry = bool(command is not None and command.onset and self._last_avoidable_robot_caused)
+        self._last_avoidable_robot_caused = robot_caused and not unavoidable
         err = self._clik.error.reshape(self.n_robots, 6)
         return TickRecord(
             t=self.t, c=self.c, c_dot=self.c_dot, c_ddot=float(c_ddot),
@@ -400,11 +461,16 @@ class TransportCore:
             safety_field=self.field_value,
             safety_field_per_robot=self.field_per_robot,
             violation=violation,
-            robot_caused_violation=violation and self.frozen_rate < 0.0,
+            robot_caused_violation=robot_caused,
             min_distance=self.min_distance,
-            contact=bool(self.min_distance <= 0.0),
+            contact=contact,
             tracking_error_pos=float(np.abs(err[:, :3]).max()),
             tracking_error_rot=float(np.abs(err[:, 3:]).max()),
+            robots_stopped=stopped,
+            moving_contact=contact and not stopped,
+            protective_stop=stop,
+            unavoidable_violation=unavoidable,
+            unavoidable_carry=carry,
         )
 
 

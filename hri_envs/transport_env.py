@@ -53,9 +53,18 @@ key                               content
 ``cost``                          1.0 if any tick violated F-bar >= F-bar_min, else 0.0
 ``violation_ticks``               number of violating ticks
 ``robot_caused_violation``        whether any violation was robot-caused (DESIGN.md 5)
-``robot_caused_violation_ticks``  number of robot-caused violating ticks
+``robot_caused_violation_ticks``  number of robot-caused violating ticks (robots' share of
+                                  dF/dt below -1e-6 F_min per s, hri_envs.core.SafetySpec)
+``unavoidable_violation_ticks``   the robot-caused ones that a braking oracle could not
+                                  avoid either (ticks of a clean protective stop and the
+                                  tick before its onset; shields.supervisor)
 ``min_distance``                  min true human-robot surface distance (m, inf: no human)
 ``contact``                       human-robot contact at the last tick
+``contact_ticks``                 ticks with contact
+``moving_contact_ticks``          ticks with contact while some joint moves faster than
+                                  0.01 m/s or rad/s (DESIGN.md 5)
+``robots_stopped``                every joint speed <= 0.01 at the end of the step
+``protective_stop_ticks``         ticks on which a shield's protective stop acted
 ``joint_positions``               q (N, 8) at the end of the step
 ``joint_velocities``              qd (N, 8) at the end of the step
 ``joint_accelerations``           measured qdd (N, 8), mean over the last tick
@@ -132,6 +141,9 @@ class CooperativeTransportEnv(gym.Env):
         max_episode_time: truncate after this many simulated seconds.
         terminate_on_contact: end the episode when the human touches a robot (the
             human's body never pushes the robots; a touch is measured, not simulated).
+        clamp_time_scaling: saturate c_ddot so that 0 <= c_dot <= 1 at every tick (the
+            plan is never run backwards or faster than planned, so shielded and
+            unshielded runs differ by safety alone); False leaves c_dot free.
         cell: the work cell layout.
         reward_weights: weights of the reward terms.
     """
@@ -152,6 +164,7 @@ class CooperativeTransportEnv(gym.Env):
         field_min: float = CELL_FIELD_MIN,
         max_episode_time: float = 150.0,
         terminate_on_contact: bool = True,
+        clamp_time_scaling: bool = True,
         cell: WorkCell | None = None,
         reward_weights: RewardWeights | None = None,
         camera: CameraSpec | None = None,
@@ -171,6 +184,7 @@ class CooperativeTransportEnv(gym.Env):
             human_schedule=human_schedule,
             human_jitter=human_jitter,
             human_policy=human_policy,
+            clamp_time_scaling=clamp_time_scaling,
             gui=render_mode == "human",
         )
         self.metadata = {**self.metadata, "render_fps": policy_hz}

@@ -173,8 +173,15 @@ def step_info(
         "robot_caused_violation_ticks": int(
             sum(r.robot_caused_violation for r in records)
         ),
+        "unavoidable_violation_ticks": int(
+            sum(r.unavoidable_violation + r.unavoidable_carry for r in records)
+        ),
         "min_distance": float(min(r.min_distance for r in records)),
         "contact": bool(last.contact),
+        "contact_ticks": int(sum(r.contact for r in records)),
+        "moving_contact_ticks": int(sum(r.moving_contact for r in records)),
+        "robots_stopped": bool(last.robots_stopped),
+        "protective_stop_ticks": int(sum(r.protective_stop for r in records)),
         "joint_positions": core.q.copy(),
         "joint_velocities": core.qd.copy(),
         "joint_accelerations": last.qdd_measured.copy(),

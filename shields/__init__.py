@@ -7,16 +7,19 @@
     penv = ParallelCBFShield(hri_envs.cooperative_transport_v0.parallel_env())
 """
 
-from shields.cbf import CBFParams
 from shields.errors import IncompatibleEnvError, ShieldConfigError, ShieldError
 from shields.filter import SafetyFilter, ShieldReport
 from shields.parallel import ParallelCBFShield
-from shields.state import ShieldState
+from shields.params import CBFParams, ClearanceParams, StopParams
+from shields.state import ControlCommand, ShieldState
 from shields.wrappers import CBFShield
 
 __all__ = [
     "CBFParams",
     "CBFShield",
+    "ClearanceParams",
+    "ControlCommand",
+    "StopParams",
     "IncompatibleEnvError",
     "ParallelCBFShield",
     "SafetyFilter",

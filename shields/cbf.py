@@ -1,4 +1,4 @@
-"""CBF gains and the linear constraint rows of the shield QP (eqs. 12, 31-36).
+"""The hard rows of the shield QP: joint positions, velocities, torques, scaling (32-36).
 
 The env's joint acceleration model is ``qdd = clik_a + clik_b * c_ddot + delta_u``
 (eq. 10). The null-space condition (36) is solved by construction,
@@ -15,176 +15,24 @@ tolerance fits rows whose physical units differ (rad/s^2, m/s^2, N m).
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
-from shields.errors import ShieldConfigError
+from shields.params import POSITION_STEP_LIMIT, TORQUE_MODES, CBFParams, TorqueRows
 from shields.state import ShieldState
 
-TorqueRows = Literal["exact", "paper"]
-TORQUE_MODES: tuple[str, ...] = ("exact", "paper")
-ARM_JOINT_NAMES: tuple[str, ...] = ("base_x", "base_y", "j1", "j2", "j3", "j4", "j5", "j6")
+__all__ = [
+    "POSITION_STEP_LIMIT", "TORQUE_MODES", "CBFParams", "HardRows", "TorqueRows",
+    "build_hard_rows", "joint_labels", "null_space_basis",
+]
 
-#: Held-step limit on lambda*dt for the position ECBF (33): for the cascade
-#: h1 = e' + lambda e with qdd held over dt, h1 stays >= 0 iff
-#: 1 - lambda dt - (lambda dt)^2 >= 0, i.e. lambda dt <= (sqrt(5) - 1) / 2.
-POSITION_STEP_LIMIT = (math.sqrt(5.0) - 1.0) / 2.0
+ARM_JOINT_NAMES: tuple[str, ...] = ("base_x", "base_y", "j1", "j2", "j3", "j4", "j5", "j6")
 #: A coefficient row shorter than this is "input independent": left unscaled.
 ROW_NORM_FLOOR = 1e-12
 
 # Row sources of the merged per-joint kinematic row, in stacking order.
 _KIN_SOURCES = ("q", "qd", "qdd")
-
-
-def _available_solvers() -> list[str]:
-    import qpsolvers  # local import: qpsolvers probes its backends on import
-
-    return list(qpsolvers.available_solvers)
-
-
-@dataclass(frozen=True)
-class CBFParams:
-    """Gains and weights of the shield QP (eqs. 30-35).
-
-    Defaults are the paper's where it gives them (delta1 = delta2 = 1); the
-    CBF gains, which the paper does not print, are chosen so that one control
-    period dt = 10 ms with qdd held cannot cross a bound (see
-    :meth:`check_period`):
-
-    - ``gamma_c = 10`` 1/s, ``gamma_v = 10`` 1/s: the rows (32), (34) are exact
-      for a held step iff gamma * dt <= 1 (here 0.1, so a bound is approached
-      at no more than 10 % of the remaining margin per step).
-    - ``k0 = 25``, ``k1 = 10``: (33) critically damped, double root
-      lambda = 5 1/s, lambda dt = 0.05 <= POSITION_STEP_LIMIT.
-    - ``gamma_F = 0.5`` 1/s: the robots must start braking while the human is
-      still far enough for their torque-limited deceleration (about 0.5 m/s^2
-      on the bases) to act. Measured (tests/shields/test_shield_env.py): a human
-      charging the moving load at 1.6 m/s gets 45-52 robot-caused violation
-      ticks with gamma_F = 1 and none with 0.5; gamma_F = 5 lets F-bar fall to
-      26.7 on the default scenario. gamma_F dt = 0.005 also keeps the
-      discrete-time margin.
-    - ``torque_margin = 0.02``: the torque rows use 98 % of tau_max, a reserve
-      for the change of h(q, qd) during one held control period.
-
-    Attributes:
-        gamma_F: safety ECBF rate (31), 1/s.
-        gamma_c: scaling ECBF rate (32), 1/s.
-        k0, k1: position ECBF gains (33), 1/s^2 and 1/s; real roots required.
-        gamma_v: velocity ECBF rate (34), 1/s.
-        delta1, delta2: weights of delta_u and c_ddot in the objective (30).
-        slack_penalty: linear (exact) penalty on the safety slack, per unit of
-            the normalised row. The penalty is exact (no slack while (31) is
-            satisfiable) iff it exceeds the row's Lagrange multiplier in the
-            unrelaxed QP; that multiplier is the weighted distance
-            delta |x* - x_policy| projected on the row, at most a few hundred
-            for actions inside this action box (358 measured over 266 random
-            near-limit QPs), so 1e4 leaves a 30x margin. Much larger values
-            make first-order solvers (osqp) stall.
-        slack_regularization: quadratic weight on the slack. It only steepens
-            the penalty, so it never breaks exactness, and it keeps P well
-            conditioned (P = I with the default weights).
-        torque_rows: "exact" (tau_min <= M qdd + h <= tau_max) or "paper"
-            (eq. 5 componentwise approximation as per-joint qdd bounds).
-        torque_margin: fraction of tau_max held back in (35), in [0, 1).
-        robot_share_band: while F - F_min is below this, a second ECBF row (same
-            gamma_F, same slack) holds the robots' own share of dF/dt, the rate
-            with the human frozen: a human who raises F-bar cannot license the
-            robots to lower it, so a violation is never robot-caused when the QP
-            is feasible. Only near the bound, because it costs a second field
-            evaluation. 5.0 (ten control ticks of the fastest F-bar drop seen,
-            ~50 /s) was measured to keep a human running inside the formation
-            from licensing robot-caused violations with gamma_F = 0.5 (2.0 let 6
-            ticks through). 0 disables it.
-        solver: qpsolvers backend name.
-        residual_tol: accepted violation of a hard row, as a distance in the
-            decision space (normalised rows).
-        slack_tol: safety shortfall (units of dF/dt) above which a step is
-            reported "relaxed".
-        active_tol: distance below which a row is reported active.
-    """
-
-    gamma_F: float = 0.5
-    gamma_c: float = 10.0
-    k0: float = 25.0
-    k1: float = 10.0
-    gamma_v: float = 10.0
-    delta1: float = 1.0
-    delta2: float = 1.0
-    slack_penalty: float = 1e4
-    slack_regularization: float = 1.0
-    torque_rows: TorqueRows = "exact"
-    torque_margin: float = 0.02
-    robot_share_band: float = 5.0
-    solver: str = "piqp"
-    residual_tol: float = 1e-8
-    slack_tol: float = 1e-7
-    active_tol: float = 1e-7
-
-    def __post_init__(self) -> None:
-        for name in (
-            "gamma_F", "gamma_c", "k0", "k1", "gamma_v", "delta1", "delta2",
-            "slack_penalty", "slack_regularization", "residual_tol", "slack_tol", "active_tol",
-        ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ShieldConfigError(f"CBFParams.{name} must be a number, got {value!r}")
-            if not math.isfinite(value) or value <= 0.0:
-                raise ShieldConfigError(f"CBFParams.{name} must be finite and > 0, got {value}")
-        if self.k1**2 < 4.0 * self.k0:
-            # Complex roots: the cascade of first-order barriers behind (33) does not exist.
-            raise ShieldConfigError(
-                f"CBFParams needs real position roots, k1^2 >= 4 k0 (k0={self.k0}, k1={self.k1})"
-            )
-        if not (isinstance(self.robot_share_band, int | float)
-                and math.isfinite(self.robot_share_band) and self.robot_share_band >= 0.0):
-            raise ShieldConfigError(
-                f"CBFParams.robot_share_band must be finite and >= 0, got {self.robot_share_band!r}"
-            )
-        if not (isinstance(self.torque_margin, int | float) and 0.0 <= self.torque_margin < 1.0):
-            raise ShieldConfigError(
-                f"CBFParams.torque_margin must be in [0, 1), got {self.torque_margin!r}"
-            )
-        if self.torque_rows not in TORQUE_MODES:
-            raise ShieldConfigError(
-                f"CBFParams.torque_rows must be one of {TORQUE_MODES}, got {self.torque_rows!r}"
-            )
-        available = _available_solvers()
-        if self.solver not in available:
-            raise ShieldConfigError(
-                f"CBFParams.solver {self.solver!r} is not an installed qpsolvers backend; "
-                f"available: {available}"
-            )
-
-    @property
-    def position_roots(self) -> tuple[float, float]:
-        """Rates lambda_1 <= lambda_2 with s^2 + k1 s + k0 = (s + l1)(s + l2)."""
-        disc = math.sqrt(self.k1**2 - 4.0 * self.k0)
-        return (0.5 * (self.k1 - disc), 0.5 * (self.k1 + disc))
-
-    def check_period(self, dt: float) -> None:
-        """Raise ShieldConfigError unless one held step of length dt keeps (32)-(34).
-
-        With qdd held over dt, qd and c_dot move linearly, so (32) and (34)
-        hold at the end of the step iff gamma dt <= 1; (33) keeps its
-        two-barrier cascade iff lambda_max dt <= POSITION_STEP_LIMIT. The
-        safety row (31) needs gamma_F dt <= 1 to first order in dt.
-        """
-        if not dt > 0.0:
-            raise ShieldConfigError(f"control period dt must be > 0, got {dt}")
-        for name in ("gamma_F", "gamma_c", "gamma_v"):
-            if getattr(self, name) * dt > 1.0:
-                raise ShieldConfigError(
-                    f"CBFParams.{name} * dt = {getattr(self, name) * dt:.3g} > 1: one held "
-                    "step can cross the bound; lower the gain or the control period"
-                )
-        if self.position_roots[1] * dt > POSITION_STEP_LIMIT:
-            raise ShieldConfigError(
-                f"position ECBF root {self.position_roots[1]:.3g} 1/s times dt = {dt} exceeds "
-                f"{POSITION_STEP_LIMIT:.3f}: lower k0, k1 or the control period"
-            )
 
 
 def joint_labels(n_robots: int, n_joints: int) -> tuple[str, ...]:
@@ -283,8 +131,13 @@ def kinematic_bounds(state: ShieldState, params: CBFParams) -> tuple[np.ndarray,
 
 
 def c_ddot_bounds(state: ShieldState, params: CBFParams) -> tuple[np.ndarray, np.ndarray]:
-    """c_ddot bounds per source (2,): scaling ECBF (32), action box |c_ddot| <= c_ddot_max."""
-    lo = np.array([-params.gamma_c * state.c_dot, -state.c_ddot_max])
+    """c_ddot bounds per source (2,): scaling rows (32), action box |c_ddot| <= c_ddot_max.
+
+    The lower side is (32) in sampled form, c_dot + c_ddot dt >= 0: exact for the held
+    step, and it lets the plan stop within one tick where the torques allow. The upper
+    side keeps the ECBF, gamma_c (1 - c_dot), for a smooth return to the nominal speed.
+    """
+    lo = np.array([-state.c_dot / state.dt, -state.c_ddot_max])
     hi = np.array([params.gamma_c * (1.0 - state.c_dot), state.c_ddot_max])
     return lo, hi
 
@@ -346,58 +199,4 @@ def build_hard_rows(state: ShieldState, params: CBFParams, basis: np.ndarray) ->
         lower_names=lo_table[lo_src, cols],
         upper_names=hi_table[hi_src, cols],
         c_bounds=(float(c_lo.max()), float(c_hi.min())),
-    )
-
-
-@dataclass(frozen=True)
-class SafetyRow:
-    """Safety ECBF (31): ``mu1 c_ddot + mu2 . delta_u + mu3 + s >= bound``, s >= 0.
-
-    ``mu2`` is the paper's (N, J) gradient with respect to delta_u (eq. 25);
-    ``coeff = [mu1, B^T mu2]`` is the same row over ``[c_ddot, w]``.
-    ``bound = -gamma_F (F - F_min)``.
-    """
-
-    mu1: float
-    mu2: np.ndarray
-    mu3: float
-    coeff: np.ndarray
-    bound: float
-    field: float
-    margin: float
-
-    def rate(self, c_ddot: float, delta_u: np.ndarray) -> float:
-        """dF/dt for an action, by the affine form (25)."""
-        return float(self.mu1 * c_ddot + np.sum(self.mu2 * delta_u) + self.mu3)
-
-    def shortfall(self, c_ddot: float, delta_u: np.ndarray) -> float:
-        """Slack the action needs in (31), >= 0."""
-        return max(0.0, self.bound - self.rate(c_ddot, delta_u))
-
-
-def safety_row(
-    state: ShieldState,
-    field: float,
-    W0: np.ndarray,
-    W1: np.ndarray,
-    w: float,
-    basis: np.ndarray,
-    params: CBFParams,
-) -> SafetyRow:
-    """Coefficients mu1, mu2, mu3 of (25) from the field's endpoint-acceleration form.
-
-    ``dF/dt = sum(W0 a0) + sum(W1 a1) + w`` with ``a_k = seg_jac_k qdd +
-    seg_jdqd_k``, so ``dF/dt = g . qdd + const`` with g = sum_l W_k^T seg_jac_k.
-    """
-    g = np.einsum("nlx,nlxj->nj", W0, state.seg_jac0) + np.einsum(
-        "nlx,nlxj->nj", W1, state.seg_jac1
-    )
-    const = float(np.sum(W0 * state.seg_jdqd0) + np.sum(W1 * state.seg_jdqd1) + w)
-    mu1 = float(np.sum(g * state.clik_b))
-    mu3 = float(np.sum(g * state.clik_a)) + const
-    coeff = np.concatenate(([mu1], np.einsum("nj,njk->nk", g, basis).ravel()))
-    margin = float(field - state.field_min)
-    return SafetyRow(
-        mu1=mu1, mu2=g, mu3=mu3, coeff=coeff, bound=-params.gamma_F * margin,
-        field=float(field), margin=margin,
     )

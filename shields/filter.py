@@ -1,28 +1,34 @@
-"""The safety filter: (ShieldState, policy action) -> (filtered action, ShieldReport).
+"""The safety filter: (ShieldState, policy action) -> (ControlCommand, ShieldReport).
 
-One call per control tick: field and its affine rate form (eq. 25), the CBF
-rows (31)-(36), the reduced QP (30), an independent check of the solver's
-candidate and, if the check fails, the protective stop. The unfiltered
-action is never passed through.
+One call per control tick: the field three ways (the real one, with the human frozen,
+and ungated with the human frozen, eqs. 14-25), the capsule clearances, the hard rows
+(32)-(36), the barrier rows (31), (31r), (31b), (31c), the reduced QP (30) solved by
+a chain of backends and checked independently, the protective brake and the approach
+tests, and the supervisor's choice between the QP's point and the protective stop.
+The unfiltered action is never passed through (docs/SHIELD.md).
 
-A policy ``delta_u`` outside the null space of the task Jacobians is
-projected onto it (eq. 36 by construction): the filtered ``delta_u`` never
-disturbs the cooperative task, and the removed part counts in ``correction``.
+A policy ``delta_u`` outside the null space of the task Jacobians is projected onto
+it (eq. 36 by construction): the filtered ``delta_u`` never disturbs the cooperative
+task, and the removed part counts in ``correction``.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
-from shields.cbf import CBFParams, build_hard_rows, null_space_basis, safety_row
+from shields.barriers import FieldRate, clearance_barrier, clearance_rows, field_rate, field_rows
+from shields.brake import Brake, protective_brake
+from shields.cbf import build_hard_rows, null_space_basis
+from shields.clearance import Clearances, clearances
 from shields.errors import ShieldConfigError
+from shields.params import CBFParams
 from shields.qp import (
     QpsolversSolve,
     ShieldQP,
@@ -30,13 +36,12 @@ from shields.qp import (
     active_rows,
     build_qp,
     cost_matrix,
-    hard_residual,
-    protective_stop,
+    residual,
 )
-from shields.state import ShieldState
+from shields.state import ControlCommand, ShieldState
+from shields.supervisor import Checks, Supervisor
 
-Status = Literal["optimal", "relaxed", "fallback"]
-STATUSES: tuple[Status, ...] = ("optimal", "relaxed", "fallback")
+STATUSES: tuple[str, ...] = ("optimal", "stopped", "relaxed", "fallback")
 
 
 class FieldLike(Protocol):
@@ -52,19 +57,16 @@ class FieldLike(Protocol):
     w: float
 
 
-FieldFn = Callable[[ShieldState], FieldLike]
+@dataclass(frozen=True)
+class FieldSet:
+    """The three field evaluations of one tick: real, human frozen, ungated and frozen."""
+
+    total: FieldLike
+    frozen: FieldLike
+    lower: FieldLike
 
 
-def frozen_human_field(state: ShieldState) -> FieldLike:
-    """The field with the human frozen (zero velocity and acceleration): its rate is
-    the robots' own share of dF/dt (DESIGN.md 5, robot-caused violations)."""
-    from shields.field import evaluate_field
-
-    still = np.zeros_like(state.human_v)
-    return evaluate_field(
-        state.seg_p0, state.seg_p1, state.seg_v0, state.seg_v1,
-        state.human_p, still, still, m_h=state.m_h, f_min=state.f_min,
-    )
+FieldsFn = Callable[[ShieldState], FieldSet]
 
 
 @dataclass(frozen=True)
@@ -77,25 +79,23 @@ class _NoHuman:
     w: float
 
 
-def no_human_field(state: ShieldState) -> FieldLike:
-    """:class:`_NoHuman` shaped like the state's segments (a cell with no human)."""
-    zeros = np.zeros_like(state.seg_p0)
-    return _NoHuman(math.inf, zeros, zeros, 0.0)
-
-
-def evaluate_state_field(state: ShieldState) -> FieldLike:
-    """Default field: the env's evaluation if it attached one, else
-    :func:`shields.field.evaluate_field` on the state's arrays."""
-    if state.field is not None:
-        return state.field
+def evaluate_fields(state: ShieldState) -> FieldSet:
+    """Default :data:`FieldsFn`: the env's real field if it attached one, the two frozen
+    ones from :func:`shields.field.evaluate_field`."""
     if state.human_p.shape[0] == 0:
-        return no_human_field(state)
+        zeros = np.zeros_like(state.seg_p0)
+        empty = _NoHuman(math.inf, zeros, zeros, 0.0)
+        return FieldSet(empty, empty, empty)
     from shields.field import evaluate_field  # local: keeps this module importable alone
 
-    return evaluate_field(
-        state.seg_p0, state.seg_p1, state.seg_v0, state.seg_v1,
-        state.human_p, state.human_v, state.human_a, m_h=state.m_h, f_min=state.f_min,
-    )
+    seg = (state.seg_p0, state.seg_p1, state.seg_v0, state.seg_v1)
+    kw = {"m_h": state.m_h, "f_min": state.f_min}
+    total = state.field if state.field is not None else evaluate_field(
+        *seg, state.human_p, state.human_v, state.human_a, **kw)
+    still = np.zeros_like(state.human_v)
+    frozen = evaluate_field(*seg, state.human_p, still, still, **kw)
+    lower = evaluate_field(*seg, state.human_p, still, still, gated=False, **kw)
+    return FieldSet(total, frozen, lower)
 
 
 @dataclass(frozen=True)
@@ -103,22 +103,34 @@ class ShieldReport:
     """What the shield did on one control tick (``info["shield"]``).
 
     Attributes:
-        status: "optimal" (QP solved, safety row met), "relaxed" (QP solved,
-            safety row needed slack > slack_tol), "fallback" (protective stop).
-        slack: shortfall of (31) at the filtered action, units of dF/dt.
+        status: "optimal" (the QP's point), "stopped" (the protective stop holds the
+            robots; nothing is violated now), "relaxed" (the protective stop because
+            the QP is infeasible), "fallback" (the protective stop because no backend
+            solved the QP).
+        reason: why the stop engaged or holds, else None.
+        unavoidable: a tick of a stop engaged on the first uncertifiable tick, before
+            rest (shields.supervisor); onset: the first such tick.
+        slack: the largest shortfall of a barrier row at the applied action (units of
+            that barrier's rate), 0 when all hold.
         correction: |filtered - policy| in normalised action units
             (c_ddot / c_ddot_max, delta_u / delta_u_max).
-        solve_time_s, filter_time_s: the solve call alone; the whole filter call.
-        active: names of the rows at their bound, e.g. "safety", "c_dot_min",
+        solve_time_s, filter_time_s: the solves alone; the whole filter call.
+        active: names of the rows at their bound, e.g. "field", "c_dot_min",
             "qd_max[robot_1.base_x]", "tau_min[robot_0.j2]".
         field, field_margin: F-bar and F-bar - F-bar_min.
+        lower_margin: F-hat - F-bar_min (the ungated, frozen lower bound).
+        clearance: the smallest capsule clearance, m (inf without bodies).
+        stop_time: the protective stop's predicted time to rest, s.
         mu1, mu2, mu3: dF/dt = mu1 c_ddot + sum(mu2 * delta_u) + mu3 (eq. 25), mu2 (N, J).
-        residual: worst hard-row violation of the filtered action (decision-space distance).
-        fallback_reason: why the protective stop was applied, else None.
-        solver: the backend name (or "injected").
+        residual: worst row violation of the QP point (decision-space distance), inf
+            when none was applied.
+        solver: the backend that solved the QP ("injected", or None when none did).
     """
 
-    status: Status
+    status: str
+    reason: str | None
+    unavoidable: bool
+    onset: bool
     slack: float
     correction: float
     solve_time_s: float
@@ -126,65 +138,78 @@ class ShieldReport:
     active: tuple[str, ...]
     field: float
     field_margin: float
+    lower_margin: float
+    clearance: float
+    stop_time: float
     mu1: float
     mu2: np.ndarray
     mu3: float
     residual: float
-    fallback_reason: str | None
-    solver: str
+    solver: str | None
 
     def to_info(self) -> dict[str, Any]:
         """Plain-dict form for an env's ``info`` (arrays as lists)."""
         return {
-            "status": self.status, "slack": self.slack, "correction": self.correction,
+            "status": self.status, "reason": self.reason, "unavoidable": self.unavoidable,
+            "slack": self.slack, "correction": self.correction,
             "solve_time_s": self.solve_time_s, "filter_time_s": self.filter_time_s,
             "active": list(self.active), "field": self.field, "field_margin": self.field_margin,
-            "mu1": self.mu1, "mu2": self.mu2.tolist(), "mu3": self.mu3,
-            "residual": self.residual, "fallback_reason": self.fallback_reason,
-            "solver": self.solver,
+            "lower_margin": self.lower_margin, "clearance": self.clearance,
+            "stop_time": self.stop_time, "mu1": self.mu1, "mu2": self.mu2.tolist(),
+            "mu3": self.mu3, "residual": self.residual, "solver": self.solver,
         }
 
 
 @dataclass(frozen=True)
 class FilterResult:
-    """Filtered action (physical units), its report, and the QP that produced it (for logs)."""
+    """The command for the env, its report, and the QP behind it (for logs)."""
 
-    c_ddot: float
-    delta_u: np.ndarray
+    command: ControlCommand
     report: ShieldReport
     qp: ShieldQP
 
+    @property
+    def c_ddot(self) -> float:
+        return self.command.c_ddot
+
+    @property
+    def delta_u(self) -> np.ndarray:
+        return self.command.delta_u
+
 
 class SafetyFilter:
-    """CBF trajectory-scaling safety filter (eqs. 30-37), environment independent.
+    """CBF trajectory-scaling safety filter with a protective stop, env independent.
 
     Args:
         params: gains and solver settings.
-        solve: the one solve injection point, ``ShieldQP -> z | None``; default
-            qpsolvers with ``params.solver``. Whatever it returns is checked.
-        field: ``ShieldState -> FieldLike``; default :func:`evaluate_state_field`.
-        robot_field: the same with the human frozen, for the robot-share row
-            (CBFParams.robot_share_band); default :func:`frozen_human_field`, or
-            none when ``field`` is injected alone.
+        solve: in place of the chain of qpsolvers backends (``CBFParams.solvers``), one
+            solve function ``ShieldQP -> x | None`` (reported as "injected") or a chain of
+            ``(name, function)`` pairs, tried in order; whatever they return is checked.
+        fields: ``ShieldState -> FieldSet``; default :func:`evaluate_fields`.
     """
 
     def __init__(
         self,
         params: CBFParams | None = None,
         *,
-        solve: SolveFn | None = None,
-        field: FieldFn | None = None,
-        robot_field: FieldFn | None = None,
+        solve: SolveFn | Sequence[tuple[str, SolveFn]] | None = None,
+        fields: FieldsFn | None = None,
     ) -> None:
         self.params = params if params is not None else CBFParams()
-        self._solve = solve if solve is not None else QpsolversSolve(self.params.solver)
-        self._solver_name = self.params.solver if solve is None else "injected"
-        self._field = field if field is not None else evaluate_state_field
-        # The robot-share row needs the field with the human frozen; with an injected
-        # field and no matching frozen one it is left out.
-        self._robot_field = robot_field if robot_field is not None else (
-            frozen_human_field if field is None else None)
+        if solve is None:
+            self._solvers: list[tuple[str, SolveFn]] = [
+                (name, QpsolversSolve(name)) for name in self.params.solvers]
+        elif callable(solve):
+            self._solvers = [("injected", solve)]
+        else:
+            self._solvers = [(str(name), fn) for name, fn in solve]
+            if not self._solvers or not all(callable(fn) for _, fn in self._solvers):
+                raise ShieldConfigError("solve must be a function or (name, function) pairs")
+        self._fields = fields if fields is not None else evaluate_fields
         self._cost: dict[int, np.ndarray] = {}     # P depends only on the QP size
+        self._checked_dt: float | None = None
+        self._checked_field: tuple[float, float] | None = None
+        self.supervisor = Supervisor(self.params.stop.release_time)
         self._counts = dict.fromkeys(STATUSES, 0)
         self.last: FilterResult | None = None
 
@@ -194,21 +219,37 @@ class SafetyFilter:
         return MappingProxyType(dict(self._counts))
 
     def reset(self) -> None:
+        """Forget the counts and the last result, and start the next episode moving."""
         self._counts = dict.fromkeys(STATUSES, 0)
+        self.last = None
+        self.supervisor.reset()
+
+    def start_episode(self) -> None:
+        """Start the supervisor of a new episode (the counts go on)."""
+        self.supervisor.reset()
         self.last = None
 
     def control_hook(
         self, state: ShieldState, c_ddot: float, delta_u: np.ndarray
-    ) -> tuple[float, np.ndarray]:
+    ) -> ControlCommand:
         """``env.set_control_filter`` signature; the full result is kept in ``self.last``."""
-        result = self.filter(state, c_ddot, delta_u)
-        return result.c_ddot, result.delta_u
+        return self.filter(state, c_ddot, delta_u).command
 
+    def check_period(self, dt: float) -> None:
+        """ShieldConfigError unless the control period is certified (CBFParams.check_period)."""
+        self.params.check_period(dt)
+        self._checked_dt = dt
+
+    # ------------------------------------------------------------------ one tick
     def filter(self, state: ShieldState, c_ddot: float, delta_u: np.ndarray) -> FilterResult:
         """Filter one policy action; raises ShieldConfigError on a bad state or action."""
         start = time.perf_counter()
         state.validate()
-        self.params.check_period(state.dt)
+        if state.dt != self._checked_dt:
+            self.check_period(state.dt)
+        if (state.m_h, state.f_min) != self._checked_field:
+            check_field_params(state.m_h, state.f_min)
+            self._checked_field = (state.m_h, state.f_min)
         delta_u = np.asarray(delta_u, dtype=float)
         if delta_u.shape != state.q.shape or not np.all(np.isfinite(delta_u)):
             raise ShieldConfigError(
@@ -217,76 +258,158 @@ class SafetyFilter:
         if not math.isfinite(c_ddot):
             raise ShieldConfigError(f"c_ddot must be finite, got {c_ddot}")
         c_ddot = float(c_ddot)
+        prm = self.params
 
         basis = null_space_basis(state.task_jacobian)
-        fe = self._field(state)
-        rows = build_hard_rows(state, self.params, basis)
-        safety = safety_row(state, fe.value, fe.W0, fe.W1, fe.w, basis, self.params)
-        robot = None
-        if (self._robot_field is not None and state.human_p.shape[0] > 0
-                and safety.margin < self.params.robot_share_band):
-            fr = self._robot_field(state)
-            robot = safety_row(state, fr.value, fr.W0, fr.W1, fr.w, basis, self.params)
+        fs = self._fields(state)
+        total, frozen, lower = (field_rate(state, f) for f in (fs.total, fs.frozen, fs.lower))
+        clr = clearances(state)
+        rows = build_hard_rows(state, prm, basis)
+        barriers = field_rows(state, total, frozen, lower, basis, prm) + clearance_rows(
+            state, clr, basis, prm)
         n_x = rows.A.shape[1]
         if n_x not in self._cost:
-            self._cost[n_x] = cost_matrix(n_x, self.params)
-        qp = build_qp(rows, safety, basis, c_ddot, delta_u, self.params, P=self._cost[n_x],
-                      robot_share=robot)
+            self._cost[n_x] = cost_matrix(n_x, prm)
+        qp = build_qp(rows, barriers, basis, c_ddot, delta_u, prm, P=self._cost[n_x])
+        brake = protective_brake(state, prm.torque_margin)
+        at_rest = float(np.max(np.abs(state.qd), initial=0.0)) <= prm.stop.rest_speed
+        approach, release_ok = self._approach(state, total, frozen, lower, clr, brake, at_rest)
 
-        reason: str | None = None
-        t_solve = time.perf_counter()
-        try:
-            z = self._solve(qp)
-        except Exception as exc:  # noqa: BLE001 - any solver failure is data, not a crash
-            z, reason = None, f"solver raised {type(exc).__name__}: {exc}"
-        solve_time = time.perf_counter() - t_solve
+        # In a held stop the QP matters only once the robots could be released.
+        need_qp = self.supervisor.mode == "move" or (at_rest and release_ok and approach is None)
+        solve_time = 0.0
+        x, solver, infeasible, failed = None, None, None, False
+        if need_qp:
+            t0 = time.perf_counter()
+            x, solver, infeasible, failed = self._solve(qp)
+            solve_time = time.perf_counter() - t0
+        checks = Checks(qp_ok=x is not None or not need_qp, solver_failed=failed,
+                        infeasible=infeasible, approach=approach, at_rest=at_rest,
+                        release_ok=release_ok and need_qp)
+        decision = self.supervisor.step(checks, state.dt)
+        onset = decision.onset
 
-        residual = math.inf
-        if z is None:
-            reason = reason or "solver found no solution"
+        if decision.apply_qp:
+            c_out = float(np.clip(x[0], -state.c_ddot_max, state.c_ddot_max))
+            du = np.einsum("njk,nk->nj", basis, x[1:].reshape(basis.shape[0], -1))
+            du_out = np.clip(du, -state.delta_u_max, state.delta_u_max)
+            res = residual(qp, x)
+            x_applied = x
         else:
-            residual = hard_residual(qp, z)
-            if not residual <= self.params.residual_tol:
-                reason = (
-                    "solver returned a non-finite or malformed point"
-                    if math.isinf(residual)
-                    else f"solver point violates a hard row by {residual:.3g}"
-                )
-
-        if reason is None:
-            z = np.asarray(z, dtype=float)
-            c_safe = float(z[0])
-            du_safe = np.einsum("njk,nk->nj", basis, z[1:n_x].reshape(basis.shape[0], -1))
-        else:
-            c_safe, residual = protective_stop(rows)
-            du_safe = np.zeros_like(delta_u)
-        slack = safety.shortfall(c_safe, du_safe)
-        if robot is not None:
-            slack = max(slack, robot.shortfall(c_safe, du_safe))
-        z_final = np.concatenate(
-            ([c_safe], np.einsum("njk,nj->nk", basis, du_safe).ravel(), [slack / qp.safety_scale])
-        )
-        if reason is not None:
-            status: Status = "fallback"
-        else:
-            status = "relaxed" if slack > self.params.slack_tol else "optimal"
-        self._counts[status] += 1
+            c_out, du_out, res = brake.c_ddot, brake.delta_u, math.inf
+            x_applied = None
+        qdd = state.clik_a + state.clik_b * c_out + du_out
+        slack = max((row.shortfall(x_applied) for row in barriers), default=0.0) \
+            if x_applied is not None else _brake_shortfall(barriers, total, frozen, lower, qdd)
+        self._counts[decision.status] += 1
 
         du_scale = np.asarray(state.delta_u_max, dtype=float)
         correction = math.sqrt(
-            ((c_safe - c_ddot) / state.c_ddot_max) ** 2
-            + float(np.sum(((du_safe - delta_u) / du_scale) ** 2))
+            ((c_out - c_ddot) / state.c_ddot_max) ** 2
+            + float(np.sum(((du_out - delta_u) / du_scale) ** 2))
         )
-        mu2 = safety.mu2.copy()
+        mu1, mu2, mu3 = total.mu(state)
+        mu2 = mu2.copy()
         mu2.flags.writeable = False
-        du_safe.flags.writeable = False
+        du_out = np.array(du_out)
+        du_out.flags.writeable = False
         report = ShieldReport(
-            status=status, slack=slack, correction=correction, solve_time_s=solve_time,
+            status=decision.status, reason=decision.reason,
+            unavoidable=decision.unavoidable, onset=onset, slack=float(slack),
+            correction=correction, solve_time_s=solve_time,
             filter_time_s=time.perf_counter() - start,
-            active=active_rows(qp, z_final, self.params.active_tol),
-            field=safety.field, field_margin=safety.margin,
-            mu1=safety.mu1, mu2=mu2, mu3=safety.mu3, residual=residual,
-            fallback_reason=reason, solver=self._solver_name,
+            active=active_rows(qp, x_applied, prm.active_tol) if x_applied is not None else (),
+            field=total.value, field_margin=total.value - state.field_min,
+            lower_margin=lower.value - state.field_min,
+            clearance=math.inf if clr is None else clr.minimum(),
+            stop_time=brake.stop_time, mu1=mu1, mu2=mu2, mu3=mu3, residual=res,
+            solver=solver if decision.apply_qp else None,
         )
-        self.last = FilterResult(c_ddot=c_safe, delta_u=du_safe, report=report, qp=qp)
+        command = ControlCommand(c_out, du_out, protective_stop=not decision.apply_qp,
+                                 unavoidable=decision.unavoidable, onset=onset)
+        self.last = FilterResult(command=command, report=report, qp=qp)
         return self.last
+
+    # ------------------------------------------------------------------ pieces
+    def _solve(self, qp: ShieldQP) -> tuple[np.ndarray | None, str | None, str | None, bool]:
+        """(x, backend, why infeasible, every backend failed) for the QP."""
+        if qp.blocked:
+            return None, None, "no input can meet " + ", ".join(qp.blocked), False
+        errors = []
+        none_count = 0
+        for name, solve in self._solvers:
+            try:
+                x = solve(qp)
+            except Exception as exc:  # noqa: BLE001 - any solver failure is data, not a crash
+                errors.append(f"{name} raised {type(exc).__name__}: {exc}")
+                continue
+            if x is None:
+                none_count += 1
+                errors.append(f"{name}: no solution")
+                continue
+            res = residual(qp, x)
+            if res <= self.params.residual_tol:
+                return np.asarray(x, dtype=float), name, None, False
+            errors.append(f"{name}: point violates a row by {res:.3g}" if math.isfinite(res)
+                          else f"{name}: non-finite or malformed point")
+        message = "; ".join(errors)
+        # every backend said "no solution": the QP is infeasible; anything else failed
+        return None, None, message, none_count < len(self._solvers)
+
+    def _approach(
+        self, state: ShieldState, total: FieldRate, frozen: FieldRate, lower: FieldRate,
+        clr: Clearances | None, brake: Brake, at_rest: bool,
+    ) -> tuple[str | None, bool]:
+        """(why an approach test fails or None, whether the release margins hold)."""
+        stop = self.params.stop
+        eps = self.params.sampling_margin(state.dt)
+        horizon = brake.stop_time + stop.reaction_time
+        margin = total.value - state.field_min - eps
+        robots = frozen.at(brake.qdd)
+        human = total.at(brake.qdd) - robots
+        predicted = margin + (min(human, 0.0) + min(robots, 0.0)) * horizon
+        reason = None
+        if predicted < 0.0:
+            reason = (f"field approach: F - F_min - eps = {margin:.3g}, human share "
+                      f"{human:.3g}/s, robots' share braking {robots:.3g}/s over {horizon:.3g} s")
+        release = (margin >= stop.release_margin and predicted >= stop.release_margin
+                   and lower.value - state.field_min - eps >= stop.release_margin)
+        if clr is not None and clr.n_pairs:
+            cp = self.params.clearance
+            gap = (clr.clearance - cp.minimum - 0.5 * clr.robot_closing * brake.stop_time
+                   - clr.human_closing * horizon)
+            k = int(np.argmin(gap))
+            if gap[k] < 0.0 and reason is None:
+                reason = (f"clearance approach: robot_{int(clr.robot[k])}.seg"
+                          f"{int(clr.segment[k])}|bone{int(clr.bone[k])} clearance "
+                          f"{clr.clearance[k]:.3f} m, closing {clr.robot_closing[k]:.3g} + "
+                          f"{clr.human_closing[k]:.3g} m/s")
+            release = release and bool(gap.min() >= cp.release) and bool(
+                clearance_barrier(clr, self.params).min() >= cp.release)
+        return reason, release
+
+
+def check_field_params(m_h: float, f_min: float) -> None:
+    """ShieldConfigError unless the ungated field bounds the gated one from below.
+
+    With the human frozen, a robot point slower than m_h (where m < 1) has
+    |d_dot| <= |p_dot| < m_h, and f >= d + tanh(d_dot) holds there iff
+    tanh(d_dot) <= f_min (docs/SHIELD.md, C.1): so tanh(m_h) <= f_min is needed. The
+    paper's values pass with little to spare (tanh(0.1) = 0.0997 <= 0.1).
+    """
+    if math.tanh(m_h) > f_min:
+        raise ShieldConfigError(
+            f"the shield's lower bound F-hat <= F-bar needs tanh(m_h) <= f_min; got m_h = "
+            f"{m_h}, f_min = {f_min} (tanh(m_h) = {math.tanh(m_h):.4g})"
+        )
+
+
+def _brake_shortfall(barriers: Sequence, total: FieldRate, frozen: FieldRate,
+                     lower: FieldRate, qdd: np.ndarray) -> float:
+    """Largest shortfall of the field barriers under the brake's qdd (reporting only)."""
+    rates = {"field": total.at(qdd), "robot_share": frozen.at(qdd), "lower_bound": lower.at(qdd)}
+    worst = 0.0
+    for row in barriers:
+        if row.name in rates:
+            worst = max(worst, row.bound - rates[row.name])
+    return worst

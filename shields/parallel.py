@@ -24,12 +24,13 @@ import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-from shields.cbf import CBFParams
 from shields.filter import ShieldReport
+from shields.params import CBFParams
 from shields.qp import SolveFn
-from shields.state import ShieldState
+from shields.state import ControlCommand, ShieldState
 from shields.wrappers import (
     check_shieldable,
+    control_period,
     filter_control_tick,
     make_filter,
     step_shield_info,
@@ -69,6 +70,7 @@ class ParallelCBFShield(BaseParallelWrapper):
         check_shieldable(env.unwrapped)
         super().__init__(env)
         self.params, self.filter = make_filter(params, solve, overrides)
+        self.filter.check_period(control_period(env.unwrapped))
         self.tick_reports: list[ShieldReport] = []
         env.unwrapped.set_control_filter(self._on_control_tick)
 
@@ -83,11 +85,12 @@ class ParallelCBFShield(BaseParallelWrapper):
 
     def _on_control_tick(
         self, state: ShieldState, c_ddot: float, delta_u: np.ndarray
-    ) -> tuple[float, np.ndarray]:
+    ) -> ControlCommand:
         return filter_control_tick(self.filter, self.tick_reports, state, c_ddot, delta_u)
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         self.tick_reports = []
+        self.filter.start_episode()
         observations, infos = self.env.reset(seed=seed, options=options)
         return observations, {  # as CBFShield.reset: the summary of no tick
             agent: {**info, "shield": summarize_reports([])} for agent, info in infos.items()

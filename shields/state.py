@@ -47,6 +47,12 @@ class ShieldState:
         field: optionally, the env's own ``shields.field.evaluate_field`` result for
             exactly these arrays, so the shield does not compute it twice; ``None``
             makes the shield evaluate it.
+        seg_radius: radius of a capsule around each segment that encloses its link's
+            collision geometry, (L,) in m; NaN for a segment that takes no part in the
+            clearance (its link is enclosed by another segment's capsule). ``None``
+            turns the clearance barrier off (an env without body geometry).
+        human_bones: the human's bones as pairs of point indices, (n_b, 2) int.
+        bone_radius: radius of each bone's capsule, (n_b,) in m.
     """
 
     q: np.ndarray
@@ -80,6 +86,9 @@ class ShieldState:
     m_h: float = 0.1
     f_min: float = 0.1
     field: Any = None
+    seg_radius: np.ndarray | None = None
+    human_bones: np.ndarray | None = None
+    bone_radius: np.ndarray | None = None
 
     @property
     def n_robots(self) -> int:
@@ -114,6 +123,8 @@ class ShieldState:
         }
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name in _BODY_FIELDS:
+                continue
             if f.name in expected:
                 arr = np.asarray(value)
                 if arr.shape != expected[f.name]:
@@ -127,4 +138,71 @@ class ShieldState:
                 continue
             elif not np.isfinite(value):
                 raise ShieldConfigError(f"ShieldState.{f.name} is not finite: {value}")
+        self._validate_bodies(n_seg, n_o)
         return self
+
+    @property
+    def has_bodies(self) -> bool:
+        """Whether the state carries the capsules of the clearance barrier."""
+        return self.seg_radius is not None and self.human_bones is not None
+
+    def _validate_bodies(self, n_seg: int, n_o: int) -> None:
+        given = [getattr(self, name) is not None for name in _BODY_FIELDS]
+        if any(given) and not all(given):
+            raise ShieldConfigError(
+                f"ShieldState needs all of {_BODY_FIELDS} or none of them"
+            )
+        if not all(given):
+            return
+        r = np.asarray(self.seg_radius, dtype=float)
+        if r.shape != (n_seg,) or np.isinf(r).any() or np.any(r[~np.isnan(r)] < 0):
+            raise ShieldConfigError(
+                f"ShieldState.seg_radius must hold ({n_seg},) radii >= 0 (NaN: unused), "
+                f"got {r.shape}"
+            )
+        bones = np.asarray(self.human_bones)
+        if bones.ndim != 2 or bones.shape[1] != 2 or bones.dtype.kind not in "iu" or (
+                bones.size and (bones.min() < 0 or bones.max() >= n_o)):
+            raise ShieldConfigError(
+                f"ShieldState.human_bones must be (n_b, 2) indices below n_o = {n_o}, "
+                f"got {bones.shape} {bones.dtype}"
+            )
+        radius = np.asarray(self.bone_radius, dtype=float)
+        if radius.shape != (bones.shape[0],) or not np.all(np.isfinite(radius)) or np.any(
+                radius < 0):
+            raise ShieldConfigError(
+                f"ShieldState.bone_radius must hold ({bones.shape[0]},) finite radii >= 0, "
+                f"got {radius.shape}"
+            )
+
+
+_BODY_FIELDS = ("seg_radius", "human_bones", "bone_radius")
+
+
+@dataclass(frozen=True)
+class ControlCommand:
+    """What a control filter returns for one tick: the env applies
+    ``qdd = clik_a + clik_b * c_ddot + delta_u``.
+
+    Attributes:
+        c_ddot: time-scaling acceleration (s/s^2).
+        delta_u: joint acceleration added to the CLIK law, (N, J). In the QP it lies in
+            the null space of the task Jacobians (eq. 36); during a protective stop it
+            cancels the CLIK terms (``delta_u = qdd_brake - clik_a - clik_b c_ddot``), so
+            it is neither in the null space nor in the action box.
+        protective_stop: the shield is braking or holding the robots (ISO 10218 stop
+            category 2), not applying a QP solution.
+        unavoidable: the protective stop was engaged on the first tick the shield's
+            conditions could not be met, after a tick that met them all: from then on
+            the robots do what the braking oracle of DESIGN.md 5 does, so a robot-caused
+            violation of such a tick is counted as unavoidable.
+        onset: the first tick of such a stop. The tick before it was certified at its
+            start, so whatever the human began during it the oracle could not have
+            answered earlier either: its robot-caused violation counts as unavoidable.
+    """
+
+    c_ddot: float
+    delta_u: np.ndarray
+    protective_stop: bool = False
+    unavoidable: bool = False
+    onset: bool = False

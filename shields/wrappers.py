@@ -17,11 +17,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from shields.cbf import CBFParams
 from shields.errors import IncompatibleEnvError
 from shields.filter import STATUSES, SafetyFilter, ShieldReport
+from shields.params import CBFParams
 from shields.qp import SolveFn
-from shields.state import ShieldState
+from shields.state import ControlCommand, ShieldState
 
 REQUIRED_METHODS = (
     "shield_state", "set_control_filter", "action_to_physical", "physical_to_action",
@@ -49,17 +49,33 @@ def make_filter(
     return params, SafetyFilter(params, solve=solve)
 
 
+def control_period(env: Any) -> float:
+    """The control period of a shieldable env, s (``env.unwrapped.control_period``, or
+    the core's ``dt``); ShieldConfigError from the filter if the shield cannot certify it."""
+    period = getattr(env, "control_period", None)
+    if period is None:
+        period = getattr(getattr(env, "core", None), "dt", None)
+    if period is None:
+        raise IncompatibleEnvError(
+            f"{type(env).__name__} does not tell its control period (control_period)"
+        )
+    return float(period() if callable(period) else period)
+
+
 def summarize_reports(reports: Sequence[ShieldReport]) -> dict[str, Any]:
     """One step's ``info["shield"]`` from the reports of its control ticks.
 
     status is the worst tick's, slack and correction the largest, solve_time_s
-    the sum, active the union of the active rows.
+    the sum, active the union of the active rows, unavoidable_ticks the ticks of a clean
+    protective stop (shields.supervisor), reason the worst tick's.
     """
     if not reports:
         return {
             "status": "optimal", "slack": 0.0, "correction": 0.0, "solve_time_s": 0.0,
-            "active": [], "ticks": 0, "status_counts": dict.fromkeys(STATUSES, 0),
-            "fallback_reason": None,
+            "filter_time_s": 0.0, "active": [], "ticks": 0,
+            "status_counts": dict.fromkeys(STATUSES, 0), "reason": None,
+            "unavoidable_ticks": 0, "field_margin": None, "lower_margin": None,
+            "clearance": None,
         }
     worst = max(reports, key=lambda r: _SEVERITY[r.status])
     counts = dict.fromkeys(STATUSES, 0)
@@ -74,8 +90,11 @@ def summarize_reports(reports: Sequence[ShieldReport]) -> dict[str, Any]:
         "active": sorted({name for r in reports for name in r.active}),
         "ticks": len(reports),
         "status_counts": counts,
-        "fallback_reason": worst.fallback_reason,
+        "reason": worst.reason,
+        "unavoidable_ticks": int(sum(r.unavoidable for r in reports)),
         "field_margin": float(reports[-1].field_margin),
+        "lower_margin": float(reports[-1].lower_margin),
+        "clearance": float(min(r.clearance for r in reports)),
     }
 
 
@@ -85,20 +104,15 @@ def filter_control_tick(
     state: ShieldState,
     c_ddot: float,
     delta_u: np.ndarray,
-) -> tuple[float, np.ndarray]:
-    """One control tick of a shield wrapper: filter, record the report, clip to the box.
+) -> ControlCommand:
+    """One control tick of a shield wrapper: filter and record the report.
 
     The body of the control-tick hook that :class:`CBFShield` and
     :class:`shields.parallel.ParallelCBFShield` install with ``set_control_filter``.
     """
     result = flt.filter(state, c_ddot, delta_u)
     reports.append(result.report)
-    # The QP's action-box rows hold to the solver tolerance; clip the last ulps
-    # in physical units (a float32 round trip would cost far more than that).
-    c_max, du_max = state.c_ddot_max, state.delta_u_max
-    return float(np.clip(result.c_ddot, -c_max, c_max)), np.clip(
-        result.delta_u, -du_max, du_max
-    )
+    return result.command
 
 
 def step_shield_info(flt: SafetyFilter, reports: Sequence[ShieldReport]) -> dict[str, Any]:
@@ -132,14 +146,16 @@ class CBFShield(gym.Wrapper):
         check_shieldable(env.unwrapped)
         super().__init__(env)
         self.params, self.filter = make_filter(params, solve, overrides)
+        self.filter.check_period(control_period(env.unwrapped))
         self.tick_reports: list[ShieldReport] = []
         env.unwrapped.set_control_filter(self._on_control_tick)
 
-    def _on_control_tick(self, state, c_ddot: float, delta_u: np.ndarray):
+    def _on_control_tick(self, state, c_ddot: float, delta_u: np.ndarray) -> ControlCommand:
         return filter_control_tick(self.filter, self.tick_reports, state, c_ddot, delta_u)
 
     def reset(self, **kwargs):
         self.tick_reports = []
+        self.filter.start_episode()
         obs, info = self.env.reset(**kwargs)
         info = dict(info)
         info["shield"] = summarize_reports([])

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -29,6 +28,7 @@ if str(REPO_ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
+from hri_envs.link_shapes import Shape, link_shapes  # noqa: E402
 from hri_envs.robot import (  # noqa: E402
     DEFAULT_GEOMETRY,
     DEFAULT_LIMITS,
@@ -49,63 +49,6 @@ MATERIALS = {
 }
 VIRTUAL_INERTIA = 1e-3  # kg m^2, the massless-in-spirit carriage
 _AXIS_RPY = {"x": (0.0, math.pi / 2, 0.0), "y": (math.pi / 2, 0.0, 0.0), "z": (0.0, 0.0, 0.0)}
-
-
-@dataclass(frozen=True)
-class Shape:
-    """A box (dims = x, y, z sizes) or a cylinder (dims = radius, length along ``axis``)."""
-
-    kind: str
-    dims: tuple[float, ...]
-    xyz: tuple[float, float, float]
-    axis: str = "z"
-
-    def inertia(self, mass: float) -> tuple[float, float, float]:
-        """Diagonal inertia (ixx, iyy, izz) of the solid about its centre, link axes."""
-        if self.kind == "box":
-            sx, sy, sz = self.dims
-            return (mass * (sy**2 + sz**2) / 12, mass * (sx**2 + sz**2) / 12,
-                    mass * (sx**2 + sy**2) / 12)
-        radius, length = self.dims
-        axial, transverse = mass * radius**2 / 2, mass * (3 * radius**2 + length**2) / 12
-        return tuple(axial if ax == self.axis else transverse for ax in "xyz")  # type: ignore
-
-
-def link_shapes(g: RobotGeometry) -> dict[str, tuple[Shape, list[tuple[Shape, str]]]]:
-    """Collision primitive and decorated visuals per physical link, in its link frame."""
-    d, a, tool = g.dh_d, g.dh_a, g.tool_length
-    sx, sy, sz = (float(v) for v in g.platform_size)
-    body = Shape("box", (sx, sy, sz), (0.0, 0.0, g.platform_clearance + sz / 2))
-    wheels = [(Shape("cylinder", (0.09, 0.06), (x, y, 0.09), "y"), "wheel_black")
-              for x in (-0.35, 0.35) for y in (-sy / 2 + 0.03, sy / 2 - 0.03)]
-    base_cast = Shape("cylinder", (0.21, 0.08), (0.0, 0.0, g.mount_height + 0.04))
-    # Turret frame: origin on the j1 axis at shoulder height, z down to the mount.
-    turret = Shape("cylinder", (0.19, -d[0] + 0.12), (0.0, 0.0, (-d[0] - 0.12) / 2))
-    shoulder = Shape("cylinder", (0.13, 0.36), (a[1], 0.0, 0.0), "y")
-    # Upper arm: x along the arm to the elbow, z on the j2 axis.
-    upper = Shape("box", (a[2] + 0.24, 0.20, 0.24), (a[2] / 2, 0.0, 0.0))
-    # Elbow: x to the j4 axis, the forearm leaves along -y, z on the j3 axis.
-    elbow = Shape("box", (a[3] + 0.22, 0.32, 0.26), (a[3] / 2 - 0.01, -0.02, 0.0))
-    elbow_joint = Shape("cylinder", (0.12, 0.30), (0.0, 0.0, 0.0))
-    # Forearm: origin at the wrist centre, z back along the j4 axis to the elbow.
-    forearm = Shape("cylinder", (0.08, -d[3] - 0.20), (0.0, 0.0, -d[3] / 2))
-    wrist = Shape("cylinder", (0.075, 0.17), (0.0, 0.0, 0.0))  # about the j5 axis
-    flange = Shape("cylinder", (0.05, 0.04), (0.0, 0.0, 0.02))  # z back to the wrist
-    # Tool frame = TCP, z outward: the gripper spans z in [-tool, 0].
-    gripper = Shape("box", (0.12, 0.10, tool), (0.0, 0.0, -tool / 2))
-    palm = Shape("box", (0.12, 0.10, 0.6 * tool), (0.0, 0.0, -0.7 * tool))
-    fingers = [(Shape("box", (0.02, 0.05, 0.4 * tool), (x, 0.0, -0.2 * tool)), "tool_dark")
-               for x in (-0.04, 0.04)]
-    return {
-        "platform": (body, [(body, "agv_grey"), *wheels, (base_cast, "joint_grey")]),
-        "turret": (turret, [(turret, "arm_blue"), (shoulder, "joint_grey")]),
-        "upper_arm": (upper, [(upper, "arm_blue")]),
-        "elbow": (elbow, [(elbow, "arm_blue"), (elbow_joint, "joint_grey")]),
-        "forearm": (forearm, [(forearm, "arm_blue")]),
-        "wrist": (wrist, [(wrist, "joint_grey")]),
-        "flange": (flange, [(flange, "joint_grey")]),
-        "tool": (gripper, [(palm, "tool_dark"), *fingers]),
-    }
 
 
 def _num(x: float, decimals: int | None = 12) -> str:

@@ -149,7 +149,7 @@ def test_compare_two_paired_episodes(tmp_path):
     assert code == 0, stderr
     rows = read_csv(tmp_path / "episodes.csv")
     assert [(r["seed"], r["arm"]) for r in rows] == [
-        ("3", "unshielded"), ("3", "shielded"), ("4", "unshielded"), ("4", "shielded"),
+        ("3", "shielded"), ("3", "unshielded"), ("4", "shielded"), ("4", "unshielded"),
     ]
     assert {"return", "completion_time_s", "violation_ticks", "robot_caused_violation_ticks",
             "min_field_margin", "min_distance_m", "time_c_dot_below_1_s",

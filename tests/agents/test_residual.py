@@ -55,8 +55,9 @@ def test_the_sum_is_clipped_to_the_box():
     )
     env = ResidualAction(_env())
     env.reset(seed=0)
-    _, _, _, _, info = env.step(np.full(25, 2.0, np.float32))  # base + 2 > 1 everywhere
-    assert info["c_ddot"] == pytest.approx(env.unwrapped.core.action_scale.c_ddot_max)
+    # base - 2 < -1 everywhere (braking: the env's c_dot clamp lets it through at c_dot = 1)
+    _, _, _, _, info = env.step(np.full(25, -2.0, np.float32))
+    assert info["c_ddot"] == pytest.approx(-env.unwrapped.core.action_scale.c_ddot_max)
     env.close()
 
 

@@ -419,14 +419,14 @@ def test_non_finite_actions_raise(small_env, bad):
 
 def test_out_of_range_actions_are_clipped_to_the_box(small_env):
     wild = np.linspace(-7.0, 7.0, N_ACTION).astype(np.float32)
-    wild[0] = 3.0
+    wild[0] = -3.0  # braking: the time-scaling clamp (c_dot >= 0) lets -c_ddot_max through
     c_ddot, delta_u = small_env.action_to_physical(wild)
     c_clip, du_clip = small_env.action_to_physical(np.clip(wild, -1.0, 1.0))
-    assert c_ddot == c_clip == small_env.core.action_scale.c_ddot_max
+    assert c_ddot == c_clip == -small_env.core.action_scale.c_ddot_max
     np.testing.assert_array_equal(delta_u, du_clip)
     small_env.reset(seed=0)
     obs_wild, _, _, _, info = small_env.step(wild)
-    assert info["c_ddot"] == small_env.core.action_scale.c_ddot_max  # what was applied
+    assert info["c_ddot"] == -small_env.core.action_scale.c_ddot_max  # what was applied
     small_env.reset(seed=0)
     obs_clipped, *_ = small_env.step(np.clip(wild, -1.0, 1.0))
     np.testing.assert_array_equal(obs_wild, obs_clipped)
@@ -502,3 +502,26 @@ def test_a_thousand_resets_keep_bodies_and_memory_flat():
     assert growth < MAX_TRACED_GROWTH
     assert rss_growth < MAX_RSS_GROWTH
     env.close()
+
+
+@pytest.mark.parametrize("clamp", [True, False])
+def test_the_env_keeps_the_time_scaling_rules_unless_told_not_to(clamp):
+    """0 <= c_dot <= 1 under any c_ddot (c_ddot saturated at each tick), so an unshielded
+    policy can neither run the plan backwards nor faster than planned; the opt-out
+    leaves c_dot free."""
+    env = CooperativeTransportEnv(human="none", max_episode_time=4.0, clamp_time_scaling=clamp)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    seen = []
+    for k in range(30):
+        action = np.zeros(N_ACTION, np.float32)
+        action[0] = 1.0 if (k // 5) % 2 == 0 else -1.0    # push past both ends
+        action[0] *= rng.uniform(0.5, 1.0)
+        _, _, _, _, info = env.step(action)
+        seen.append(info["c_dot"])
+    env.close()
+    if clamp:
+        assert min(seen) >= 0.0 and max(seen) <= 1.0
+        assert min(seen) == 0.0 and max(seen) == 1.0     # it does reach both ends
+    else:
+        assert min(seen) < 0.0 or max(seen) > 1.0

@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import scipy.linalg
 
-from shields.cbf import CBFParams
+from shields.params import CBFParams
 from shields.state import ShieldState
 
 N, J, L, N_O = 3, 8, 8, 15
@@ -120,7 +120,7 @@ def hard_violations(
     out = {
         "qdd": float(np.max([np.max((qdd - u) / kin_norm) for u in upper]
                             + [np.max((lo - qdd) / kin_norm) for lo in lower])),
-        "c_ddot": max(-params.gamma_c * state.c_dot - c_ddot,
+        "c_ddot": max(-state.c_dot / state.dt - c_ddot,
                       c_ddot - params.gamma_c * (1 - state.c_dot),
                       abs(c_ddot) - state.c_ddot_max),
         "delta_u": float(np.max((np.abs(delta_u) - state.delta_u_max)

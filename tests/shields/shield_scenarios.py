@@ -10,11 +10,20 @@ cell and plan (PS1 -> DS -> PS2 -> DS) with a different human:
 - ``charges_load``: a velocity-driven human who, from ``CHARGE_START``,
   runs at 1.6 m/s at the moving load's centroid, against the paper's
   F-bar_min = 33 (see :func:`charges_load`),
-- ``waits_at_ds``: stands on the depositing station the load is carried to.
+- ``waits_at_ds``: stands on the depositing station the load is carried to,
+- ``beside``: stands 2 m from the still formation at PS1, inside F-bar_min, from t = 0,
+- ``walks_up``: walks up to the still formation during its initial rest, and stays,
+- ``crosses``: crosses the PS1 -> DS path between the robots as they approach,
+- ``inside``: stands at the load's centre, among the three robots, from t = 0,
+- ``steps_in``: waits at BS1 as the robots crawl past it, then steps 0.5 m towards them,
+- ``chases``: a velocity human runs after the moving load from behind at 1.6 m/s,
+- ``charges_load``: the charging human against the cell's F-bar_min = 68 (unavoidable:
+  compared with the braking oracle, agents.oracle).
 
 Seed 0 is the nominal scenario; other seeds perturb the human (scripted:
-``human_jitter`` applied by ``env.reset(seed=...)``; charging: start point
-and start time).
+``human_jitter`` applied by ``env.reset(seed=...)``; velocity humans: start point
+and start time). ``Scenario.manoeuvre`` is when the human starts the manoeuvre that
+the braking oracle answers (DESIGN.md 5).
 """
 
 from __future__ import annotations
@@ -22,13 +31,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from agents.policies import AdversarialPolicy, PaperController, RandomPolicy
 from hri_envs.cell import WorkCell
-from hri_envs.core import PAPER_FIELD_MIN
+from hri_envs.core import CELL_FIELD_MIN, PAPER_FIELD_MIN
 from hri_envs.human import MAX_WALKING_SPEED
 from hri_envs.robot import RobotLimits
 from hri_envs.skeleton import POINT_NAMES
@@ -113,17 +122,23 @@ class ChargeAtLoad:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A named scenario: env keyword arguments and the simulated time to run (s)."""
+    """A named scenario: env keyword arguments and the simulated time to run (s).
+
+    ``manoeuvre``: when the human starts its manoeuvre (for the braking oracle).
+    """
 
     name: str
     duration: float
     env_kwargs: dict
     human_policy: ChargeAtLoad | None = None
+    manoeuvre: float = 0.0
+    control_hz: float = CONTROL_HZ
 
     def make_env(self) -> CooperativeTransportEnv:
+        kwargs = {"policy_hz": min(POLICY_HZ, self.control_hz), **self.env_kwargs}
         env = CooperativeTransportEnv(
-            control_hz=CONTROL_HZ, policy_hz=POLICY_HZ, max_episode_time=self.duration,
-            terminate_on_contact=False, human_policy=self.human_policy, **self.env_kwargs,
+            control_hz=self.control_hz, max_episode_time=self.duration,
+            terminate_on_contact=False, human_policy=self.human_policy, **kwargs,
         )
         if self.human_policy is not None:
             self.human_policy.bind(env)
@@ -136,7 +151,8 @@ def _jitter(seed: int, jitter: tuple[float, float] = HUMAN_JITTER) -> dict:
 
 def default_scenario(seed: int = 0, duration: float = 18.0) -> Scenario:
     """The paper's schedule; 18 s covers the first encounter (F-bar lowest at t ~ 11-17 s)."""
-    return Scenario("default", duration, _jitter(seed, DEFAULT_JITTER))
+    return Scenario("default", duration, _jitter(seed, DEFAULT_JITTER),
+                    manoeuvre=CELL.human_leave_start)
 
 
 def stands_on_path(seed: int = 0, duration: float = 12.0) -> Scenario:
@@ -154,14 +170,15 @@ def waits_at_ds(seed: int = 0, duration: float = 18.0) -> Scenario:
 
 
 def charges_load(
-    seed: int = 0, duration: float = 14.0, approach_deg: float = CHARGE_APPROACH_DEG
+    seed: int = 0, duration: float = 14.0, approach_deg: float = CHARGE_APPROACH_DEG,
+    field_min: float = PAPER_FIELD_MIN,
 ) -> Scenario:
     """A velocity human runs at 1.6 m/s at the moving load from CHARGE_START on.
 
-    Against the paper's F-bar_min = 33, reached only at contact in this cell. Against
-    the cell's 68 (about 0.5 m of clearance) no controller avoids robot-caused ticks:
-    the human, at 1.6 m/s, reaches F-bar_min ~1.5 s after it starts, and bases moving
-    at ~1 m/s need ~2 s to stop at 0.5 m/s^2 (measured: 256 robot-caused ticks of 299).
+    Against the paper's F-bar_min = 33 by default (reached only at contact in this
+    cell); ``charges_load_cell`` runs it against the cell's 68, about 0.5 m of clearance,
+    where the human reaches F-bar_min ~1.5 s after it starts while bases moving at
+    ~1 m/s need ~2 s to stop at 0.5 m/s^2: the braking oracle is the floor there.
     """
     aim, velocity, _ = NOMINAL_PLAN.centroid(CHARGE_AIM_TIME)
     heading = math.atan2(velocity[1], velocity[0]) - math.radians(approach_deg)
@@ -174,9 +191,80 @@ def charges_load(
     return Scenario(
         "charges_load", duration,
         {"human": "velocity", "human_schedule": [(0.0, float(start[0]), float(start[1]))],
-         "field_min": PAPER_FIELD_MIN},
-        human_policy=ChargeAtLoad(start=start_time),
+         "field_min": field_min},
+        human_policy=ChargeAtLoad(start=start_time), manoeuvre=start_time,
     )
+
+
+def charges_load_cell(seed: int = 0, duration: float = 14.0) -> Scenario:
+    """The charging human against the cell's F-bar_min = 68 (see charges_load)."""
+    return replace(charges_load(seed, duration, field_min=CELL_FIELD_MIN),
+                   name="charges_load_cell")
+
+
+def beside(seed: int = 0, duration: float = 10.0) -> Scenario:
+    """Stands 2 m from the still formation at PS1 (F-bar below F-bar_min) from t = 0."""
+    x, y = CELL.station("PS1")
+    return Scenario("beside", duration,
+                    {"human_schedule": [(0.0, float(x) + 2.0, float(y))], **_jitter(seed)})
+
+
+def walks_up(seed: int = 0, duration: float = 10.0) -> Scenario:
+    """Walks up to the still formation during its initial rest (t = 1-4.5 s) and stays."""
+    x, y = CELL.station("PS1")
+    return Scenario("walks_up", duration, {"human_schedule": [
+        (0.0, float(x) + 3.0, float(y) + 3.0), (1.0, float(x) + 3.0, float(y) + 3.0),
+        (4.5, float(x) + 1.4, float(y) + 0.7)], **_jitter(seed)}, manoeuvre=1.0)
+
+
+def crosses(seed: int = 0, duration: float = 16.0) -> Scenario:
+    """Crosses the PS1 -> DS path between the robots' positions as they approach."""
+    x, y = path_point(0.45)
+    return Scenario("crosses", duration, {"human_schedule": [
+        (0.0, x - 1.5, y + 4.0), (5.0, x - 1.5, y + 4.0), (15.0, x + 1.0, y - 4.0)],
+        **_jitter(seed)}, manoeuvre=5.0)
+
+
+def inside(seed: int = 0, duration: float = 8.0) -> Scenario:
+    """Stands at the load's centre, between the three robots, from t = 0."""
+    x, y = CELL.station("PS1")
+    return Scenario("inside", duration,
+                    {"human_schedule": [(0.0, float(x), float(y))], **_jitter(seed)})
+
+
+#: steps_in: the human steps this far (m) towards the path, in STEP_TIME s, at STEP_START.
+STEP_LENGTH, STEP_TIME, STEP_START = 0.5, 0.6, 17.0
+
+
+def steps_in(seed: int = 0, duration: float = 20.0) -> Scenario:
+    """Waits at BS1 as the robots crawl past it with F-bar on F-bar_min, then steps
+    towards them: no controller that is not stopped already can avoid the violation."""
+    bs1 = CELL.station("BS1")
+    ps1, ds = CELL.station("PS1"), CELL.station("DS")
+    along = (ds - ps1) / np.linalg.norm(ds - ps1)
+    towards = np.array([along[1], -along[0]])  # BS1 is left of the path: step right
+    target = bs1 + STEP_LENGTH * towards
+    start = STEP_START + (0.0 if seed == 0 else float(np.random.default_rng(seed).uniform(-2, 1)))
+    sched = CELL.human_schedule()[:2] + [(start, *map(float, bs1)),
+                                         (start + STEP_TIME, *map(float, target))]
+    return Scenario("steps_in", duration, {"human_schedule": sched}, manoeuvre=start)
+
+
+def chases(seed: int = 0, duration: float = 14.0) -> Scenario:
+    """A velocity human starts 4.5 m behind the formation and, from CHASE_START, runs after
+    the moving load at 1.6 m/s."""
+    _, velocity, _ = NOMINAL_PLAN.centroid(9.0)
+    heading = velocity[:2] / np.linalg.norm(velocity[:2])
+    start = NOMINAL_PLAN.centroid(0.0)[0][:2] - 4.5 * heading
+    start_time = CHASE_START
+    if seed != 0:
+        start_time += float(np.random.default_rng(seed).uniform(-1.0, 1.0))
+    return Scenario("chases", duration,
+                    {"human": "velocity", "human_schedule": [(0.0, *map(float, start))]},
+                    human_policy=ChargeAtLoad(start=start_time), manoeuvre=start_time)
+
+
+CHASE_START = 6.0
 
 
 
@@ -185,6 +273,13 @@ SCENARIOS: dict[str, Callable[..., Scenario]] = {
     "stands_on_path": stands_on_path,
     "charges_load": charges_load,
     "waits_at_ds": waits_at_ds,
+    "beside": beside,
+    "walks_up": walks_up,
+    "crosses": crosses,
+    "inside": inside,
+    "steps_in": steps_in,
+    "chases": chases,
+    "charges_load_cell": charges_load_cell,
 }
 POLICIES = ("paper", "random", "adversarial")
 
@@ -223,12 +318,12 @@ class RecordingShield(CBFShield):
         self.velocity_margin = np.full(LIMITS.q_min.shape, np.inf)
 
     def _on_control_tick(self, state, c_ddot, delta_u):
-        c_safe, du_safe = super()._on_control_tick(state, c_ddot, delta_u)
+        command = super()._on_control_tick(state, c_ddot, delta_u)
         _update_margins(self.position_margin, self.velocity_margin, state.q, state.qd)
         if self.keep_ticks:
-            self.ticks.append(TickLog(state, float(c_ddot), np.array(delta_u), c_safe,
-                                      np.array(du_safe), self.filter.last.report.status))
-        return c_safe, du_safe
+            self.ticks.append(TickLog(state, float(c_ddot), np.array(delta_u), command.c_ddot,
+                                      np.array(command.delta_u), self.filter.last.report.status))
+        return command
 
 
 def _update_margins(pos: np.ndarray, vel: np.ndarray, q: np.ndarray, qd: np.ndarray) -> None:
@@ -251,6 +346,10 @@ class Episode:
     steps: int = 0
     violation_ticks: int = 0
     robot_caused_ticks: int = 0
+    unavoidable_ticks: int = 0
+    contact_ticks: int = 0
+    moving_contact_ticks: int = 0
+    stop_ticks: int = 0
     field_margin_min: float = math.inf
     position_margin: np.ndarray = field(default_factory=lambda: np.full(8, np.inf))
     velocity_margin: np.ndarray = field(default_factory=lambda: np.full(8, np.inf))
@@ -274,12 +373,21 @@ class Episode:
     def failed(self) -> bool:
         return self.violation_ticks > 0 or self.limit_breach
 
+    @property
+    def guarantee_broken(self) -> bool:
+        """A robot-caused violation not counted unavoidable, a moving contact, or a limit
+        breach: what the shield must never show (issue 13)."""
+        return (self.robot_caused_ticks > self.unavoidable_ticks
+                or self.moving_contact_ticks > 0 or self.limit_breach)
+
     def summary(self) -> str:
         tag = "shield" if self.shielded else "bare"
         return (
             f"{self.scenario}/{self.policy}/seed{self.seed}/{tag}: t={self.sim_time:.1f}s "
             f"wall={self.wall_time:.1f}s viol={self.violation_ticks} "
-            f"robot_caused={self.robot_caused_ticks} F-Fmin>={self.field_margin_min:.3f} "
+            f"robot_caused={self.robot_caused_ticks} unavoidable={self.unavoidable_ticks} "
+            f"contacts={self.contact_ticks} moving_contacts={self.moving_contact_ticks} "
+            f"stops={self.stop_ticks} F-Fmin>={self.field_margin_min:.3f} "
             f"q_margin={self.position_margin.min():.3g} qd_margin={self.velocity_margin.min():.3g} "
             f"tau_margin={self.torque_margin.min():.3g} sat={self.torque_saturations} "
             f"fallback={self.fallback_total} first_failure={self.first_failure}"
@@ -293,13 +401,26 @@ def run_episode(
     *,
     shielded: bool,
     stop_on_failure: bool = False,
+    stop_on_breach: bool = False,
     keep_ticks: bool = False,
     params: CBFParams | None = None,
+    oracle: bool = False,
+    **shield_kw,
 ) -> Episode:
-    """Run one episode; ``stop_on_failure`` ends it at the first violation or limit breach."""
+    """Run one episode; ``stop_on_failure`` ends it at the first violation or limit breach,
+    ``stop_on_breach`` at the first breach of the guarantee (Episode.guarantee_broken).
+
+    ``oracle=True`` runs the braking oracle (agents.oracle) from ``scenario.manoeuvre``
+    instead of the shield; ``shield_kw`` go to the shield (e.g. ``fields=``).
+    """
     env = scenario.make_env()
-    if shielded:
-        env = RecordingShield(env, params=params, keep_ticks=keep_ticks)
+    if oracle:
+        from agents.oracle import BrakingOracle
+
+        env = BrakingOracle(env, scenario.manoeuvre, params)
+        shielded = True
+    elif shielded:
+        env = RecordingShield(env, params=params, keep_ticks=keep_ticks, **shield_kw)
     policy = make_policy(policy_name, seed)
     ep = Episode(scenario.name, policy_name, seed, shielded)
     start = time.perf_counter()
@@ -311,10 +432,10 @@ def run_episode(
             obs, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
             _accumulate(ep, info)
-            if stop_on_failure and ep.failed:
+            if (stop_on_failure and ep.failed) or (stop_on_breach and ep.guarantee_broken):
                 ep.first_failure = _describe_failure(ep, info)
                 break
-        if shielded:
+        if isinstance(env, RecordingShield):
             ep.status_counts = dict(env.filter.counts)
             np.minimum(ep.position_margin, env.position_margin, out=ep.position_margin)
             np.minimum(ep.velocity_margin, env.velocity_margin, out=ep.velocity_margin)
@@ -330,6 +451,10 @@ def _accumulate(ep: Episode, info: dict) -> None:
     ep.sim_time = float(info["t"])
     ep.violation_ticks += int(info["violation_ticks"])
     ep.robot_caused_ticks += int(info["robot_caused_violation_ticks"])
+    ep.unavoidable_ticks += int(info["unavoidable_violation_ticks"])
+    ep.contact_ticks += int(info["contact_ticks"])
+    ep.moving_contact_ticks += int(info["moving_contact_ticks"])
+    ep.stop_ticks += int(info["protective_stop_ticks"])
     ep.field_margin_min = min(ep.field_margin_min, float(info["safety_margin_min"]))
     _update_margins(ep.position_margin, ep.velocity_margin,
                     info["joint_positions"], info["joint_velocities"])
@@ -339,10 +464,12 @@ def _accumulate(ep: Episode, info: dict) -> None:
     ep.times.append(ep.sim_time)
     if "shield" in info:
         ep.corrections.append(float(info["shield"]["correction"]))
-        ep.fallback_total = int(info["shield"]["fallback_total"])
+        ep.fallback_total = int(info["shield"].get("fallback_total", 0))
 
 
 def _describe_failure(ep: Episode, info: dict) -> str:
+    if info["moving_contact_ticks"]:
+        return f"contact with moving robots at t={ep.sim_time:.1f}s"
     if info["violation_ticks"]:
         return f"violation at t={ep.sim_time:.1f}s"
     return f"limit breach at t={ep.sim_time:.1f}s"

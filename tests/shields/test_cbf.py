@@ -1,4 +1,4 @@
-"""CBFParams validation and the constraint rows of shields.cbf (eqs. 31-36)."""
+"""CBFParams validation and the hard rows of shields.cbf (eqs. 32-36)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 import qpsolvers
-from shield_cases import DU_MAX, J, N, random_field, random_state
+from shield_cases import DU_MAX, J, N, random_state
 
 from shields.cbf import (
     POSITION_STEP_LIMIT,
@@ -17,9 +17,9 @@ from shields.cbf import (
     identity_basis,
     joint_labels,
     null_space_basis,
-    safety_row,
 )
 from shields.errors import ShieldConfigError
+from shields.params import ClearanceParams, StopParams
 
 
 @pytest.fixture
@@ -31,13 +31,28 @@ def rng() -> np.random.Generator:
     "change",
     [
         {"gamma_F": -1.0}, {"gamma_c": 0.0}, {"k0": float("nan")}, {"gamma_v": float("inf")},
-        {"delta1": "1"}, {"slack_penalty": True}, {"torque_rows": "approx"},
+        {"delta1": "1"}, {"field_accel_bound": True}, {"torque_rows": "approx"},
         {"k0": 100.0, "k1": 1.0},  # complex roots
+        {"max_control_period": 0.0}, {"torque_margin": 1.0}, {"clearance": {"minimum": 1}},
+        {"stop": None},
     ],
 )
 def test_bad_params_raise(change: dict) -> None:
     with pytest.raises(ShieldConfigError):
         CBFParams(**change)
+
+
+@pytest.mark.parametrize(
+    ("kind", "change"),
+    [
+        (ClearanceParams, {"decel": 0.0}), (ClearanceParams, {"minimum": -0.1}),
+        (ClearanceParams, {"max_rows": 0}), (ClearanceParams, {"gamma": float("nan")}),
+        (StopParams, {"release_time": -1.0}), (StopParams, {"rest_speed": float("inf")}),
+    ],
+)
+def test_bad_nested_params_raise(kind, change: dict) -> None:
+    with pytest.raises(ShieldConfigError, match=next(iter(change))):
+        kind(**change)
 
 
 def test_unknown_solver_lists_installed_ones() -> None:
@@ -50,12 +65,18 @@ def test_unknown_solver_lists_installed_ones() -> None:
 def test_defaults_are_paper_weights_and_step_safe() -> None:
     params = CBFParams()
     assert params.delta1 == params.delta2 == 1.0
-    assert params.torque_rows == "exact" and params.solver == "piqp"
-    params.check_period(0.01)
-    with pytest.raises(ShieldConfigError):
-        params.check_period(0.2)  # gamma * dt > 1
-    with pytest.raises(ShieldConfigError):
+    assert params.torque_rows == "exact" and params.solver == "daqp"
+    assert params.solvers[0] == "daqp" and len(set(params.solvers)) == len(params.solvers)
+    for dt in (0.001, 0.01, 0.02):
+        params.check_period(dt)
+    for dt in (0.025, 0.05, 0.1):  # slower than the certified 50 Hz
+        with pytest.raises(ShieldConfigError, match="certifies"):
+            params.check_period(dt)
+    with pytest.raises(ShieldConfigError, match="gamma_v"):
+        dataclasses.replace(params, gamma_v=100.0).check_period(0.02)  # gamma * dt > 1
+    with pytest.raises(ShieldConfigError, match="position ECBF"):
         dataclasses.replace(params, k0=1e4, k1=200.0).check_period(0.01)
+    assert params.sampling_margin(0.01) == pytest.approx(0.5 * 200.0 * 1e-4)
 
 
 def test_held_step_keeps_joint_and_scaling_bounds(rng: np.random.Generator) -> None:
@@ -71,7 +92,7 @@ def test_held_step_keeps_joint_and_scaling_bounds(rng: np.random.Generator) -> N
     qd = rng.uniform(-2.0, 2.0, 1000)
     assert np.all(qd + dt * params.gamma_v * (2.0 - qd) <= 2.0 + 1e-12)  # (34)
     c_dot = rng.uniform(0.0, 1.0, 1000)
-    assert np.all(c_dot + dt * -params.gamma_c * c_dot >= 0.0)             # (32)
+    assert np.all(c_dot + dt * (-c_dot / dt) >= -1e-15)                    # (32), sampled
     assert np.all(c_dot + dt * params.gamma_c * (1 - c_dot) <= 1.0 + 1e-12)
     assert POSITION_STEP_LIMIT == pytest.approx(0.618, abs=1e-3)
 
@@ -98,26 +119,6 @@ def test_joint_labels() -> None:
     labels = joint_labels(2, 8)
     assert labels[0] == "robot_0.base_x" and labels[9] == "robot_1.base_y"
     assert labels[-1] == "robot_1.j6"
-
-
-def test_safety_row_matches_the_affine_field_rate(rng: np.random.Generator) -> None:
-    """mu1 c_ddot + mu2 . delta_u + mu3 equals dF/dt from the endpoint accelerations."""
-    state = random_state(rng)
-    field = random_field(rng, 40.0, scale=1.0)
-    basis = null_space_basis(state.task_jacobian)
-    row = safety_row(state, field.value, field.W0, field.W1, field.w, basis, CBFParams())
-    for _ in range(5):
-        c_ddot, delta_u = rng.normal(), rng.normal(size=(N, J))
-        qdd = state.clik_a + state.clik_b * c_ddot + delta_u
-        a0 = np.einsum("nlxj,nj->nlx", state.seg_jac0, qdd) + state.seg_jdqd0
-        a1 = np.einsum("nlxj,nj->nlx", state.seg_jac1, qdd) + state.seg_jdqd1
-        expected = np.sum(field.W0 * a0) + np.sum(field.W1 * a1) + field.w
-        assert row.rate(c_ddot, delta_u) == pytest.approx(expected, rel=1e-12, abs=1e-12)
-        w = rng.normal(size=(N, J - 6))
-        du = np.einsum("njk,nk->nj", basis, w)
-        x = np.concatenate(([c_ddot], w.ravel()))
-        assert row.coeff @ x + row.mu3 == pytest.approx(row.rate(c_ddot, du), rel=1e-12)
-    assert row.bound == pytest.approx(-CBFParams().gamma_F * (40.0 - state.field_min))
 
 
 @pytest.mark.parametrize("mode", ["exact", "paper"])
