@@ -14,7 +14,7 @@ F-bar_min and the human is never touched.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 
 import numpy as np
@@ -36,6 +36,11 @@ def _default_stations() -> MappingProxyType:
             "BS2": (1.88, -3.90),
         }
     )
+
+
+def _cell_from_fields(values: dict) -> WorkCell:
+    """A WorkCell from its field values (unpickling), stations read-only again."""
+    return WorkCell(**{**values, "stations": MappingProxyType(dict(values["stations"]))})
 
 
 @dataclass(frozen=True)
@@ -80,6 +85,12 @@ class WorkCell:
         for name in ("carry_time", "return_time"):
             if getattr(self, name) <= 0:
                 raise ConfigurationError(f"{name} must be positive")
+
+    def __reduce__(self):
+        # A mappingproxy cannot be pickled: rebuild the cell from its fields, stations as a dict.
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        values["stations"] = dict(self.stations)
+        return (_cell_from_fields, (values,))
 
     @property
     def n_robots(self) -> int:

@@ -195,6 +195,7 @@ class TransportCore:
     # ------------------------------------------------------------------ lifecycle
     def reset(self, rng: np.random.Generator) -> TickRecord:
         """Put robots at PS1, the human at its start, c = 0, c_dot = 1 (nominal speed)."""
+        self.sim.reopen()  # after close(): a new client (gymnasium's and SB3's checkers do this)
         self.sim.reset_robots(self.q0, np.zeros_like(self.q0))
         self.t = 0.0
         self.c, self.c_dot = 0.0, 1.0
@@ -218,6 +219,11 @@ class TransportCore:
     def close(self) -> None:
         self.sim.close()
         self._ready = False
+
+    def __getstate__(self) -> dict:
+        # A copy (pickle, deepcopy) has no control filter: a shield wrapper copied with
+        # it installs its own hook on the copy (shields.wrappers).
+        return {**self.__dict__, "_filter": None}
 
     def set_control_filter(self, fn: ControlFilter | None) -> None:
         """Install ``fn(state, c_ddot, delta_u) -> (c_ddot, delta_u)``, run every control tick."""

@@ -16,3 +16,8 @@ class ConfigurationError(HriEnvsError, ValueError):
 
 class StateError(HriEnvsError, RuntimeError):
     """An operation is not valid in the current state (e.g. step before reset)."""
+
+
+class HeadlessGuiWarning(UserWarning):
+    """The PyBullet GUI was asked for but cannot open (no display, or one is open already):
+    the env runs headless (DIRECT) and ``render_mode="human"`` shows nothing."""

@@ -1,9 +1,11 @@
 """The PyBullet owner: the only module of hri-envs that imports pybullet.
 
 :class:`BulletWorld` holds one PyBullet client (DIRECT by default, GUI on
-request) with the robots, the human's capsules, the load and the station
-markers. It steps the physics at its own rate and runs the inner loop of the
-paper's Assumption 1 as computed-torque control in TORQUE_CONTROL mode::
+request, PyBullet's banners silenced) with the robots, the human's capsules,
+the load and the station markers; a copy (pickle, deepcopy) gets its own
+client, and a closed world can reopen. It steps the physics at its own rate
+and runs the inner loop of the paper's Assumption 1 as computed-torque
+control in TORQUE_CONTROL mode::
 
     tau = M(q) qdd_ref + C(q, qd) qd + F qd + g(q),   clipped to |tau| <= tau_max
 
@@ -17,15 +19,22 @@ from __future__ import annotations
 
 import os
 import sys
+import warnings
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
+from typing import Any
 
 import numpy as np
-import pybullet
-from pybullet_utils.bullet_client import BulletClient
 
-from hri_envs.errors import ConfigurationError, StateError
+from hri_envs.checks import check_number, check_positive_int
+from hri_envs.errors import ConfigurationError, HeadlessGuiWarning, StateError
+from hri_envs.native_output import quiet_native_output
+
+with quiet_native_output():  # PyBullet prints its build banner when imported
+    import pybullet
+    from pybullet_utils.bullet_client import BulletClient
 
 ROBOT_URDF = "mobile_smart_six.urdf"
 ARM_JOINT_NAMES = ("base_x", "base_y", "j1", "j2", "j3", "j4", "j5", "j6")
@@ -61,6 +70,18 @@ class CameraSpec:
     width: int = 640
     height: int = 480
 
+    def __post_init__(self) -> None:
+        if len(self.target) != 3:
+            raise ConfigurationError(f"camera.target must be (x, y, z), got {self.target!r}")
+        for k, value in enumerate(self.target):
+            check_number(f"camera.target[{k}]", value)
+        check_number("camera.distance", self.distance, low=0.0)
+        check_number("camera.yaw", self.yaw)
+        check_number("camera.pitch", self.pitch)
+        check_number("camera.fov_deg", self.fov_deg, low=0.0, high=179.0)
+        check_positive_int("camera.width", self.width)
+        check_positive_int("camera.height", self.height)
+
 
 @dataclass(frozen=True)
 class InnerLoopReport:
@@ -85,7 +106,8 @@ class BulletWorld:
         tau_max: torque limits per joint, (8,).
         friction: viscous friction coefficients per joint, (8,).
         physics_hz: physics rate.
-        gui: open the PyBullet GUI instead of DIRECT mode.
+        gui: open the PyBullet GUI instead of DIRECT mode; without a display, or
+            with another GUI world open, DIRECT with a HeadlessGuiWarning.
         human_capsules: the human's bones as capsules between two skeleton
             points; empty for a cell without a human body.
         stations: name -> (x, y) markers drawn on the floor.
@@ -108,33 +130,51 @@ class BulletWorld:
             raise ConfigurationError(f"n_robots must be >= 1, got {n_robots}")
         if not np.isfinite(physics_hz) or physics_hz <= 0:
             raise ConfigurationError(f"physics_hz must be positive, got {physics_hz}")
-        self.n_robots = n_robots
-        self.dt = 1.0 / physics_hz
-        self.tau_max = np.asarray(tau_max, dtype=float)
-        self.friction = np.asarray(friction, dtype=float)
-        if gui and not _display_available():
-            # PyBullet's GUI without an X server prints "cannot connect to X server"
-            # and then blocks forever instead of failing.
-            raise ConfigurationError(
-                "the PyBullet GUI needs a display (DISPLAY is not set); use DIRECT mode "
-                "(gui=False, render_mode='rgb_array') on a headless machine"
-            )
-        self._bc = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
+        # What a copy or reopen() rebuilds the client from.
+        self._config: dict[str, Any] = {
+            "n_robots": n_robots, "tau_max": tau_max, "friction": friction,
+            "physics_hz": physics_hz, "gui": gui, "human_capsules": tuple(human_capsules),
+            "stations": dict(stations or {}), "n_loads": n_loads,
+        }
+        self._configure(self._config)
+        self._connect()
+
+    def _configure(self, config: dict[str, Any]) -> None:
+        """The client-independent attributes, from the constructor arguments."""
+        self._config = config
+        self.n_robots = config["n_robots"]
+        self.dt = 1.0 / config["physics_hz"]
+        self.tau_max = np.asarray(config["tau_max"], dtype=float)
+        self.friction = np.asarray(config["friction"], dtype=float)
+        self.human_capsules = config["human_capsules"]
+        self._bone_i = np.array([c.i for c in self.human_capsules], dtype=int)
+        self._bone_j = np.array([c.j for c in self.human_capsules], dtype=int)
+        self._closed = True
+        self.gui = False  # whether the open client is a GUI one (see _gui_mode)
+        self._fell_back = False
+
+    def _connect(self) -> None:
+        """Open a client in the mode :func:`_gui_mode` allows and build the scene in it."""
+        cfg = self._config
+        self.gui = _gui_mode(cfg["gui"], warn=not self._fell_back)
+        self._fell_back = bool(cfg["gui"]) and not self.gui  # reopen() does not warn again
+        with quiet_native_output():  # "argv[0]=" on every connection
+            self._bc = BulletClient(connection_mode=pybullet.GUI if self.gui else pybullet.DIRECT)
         self._closed = False
+        if self.gui:
+            global _gui_world
+            _gui_world = weakref.ref(self)
         bc = self._bc
         bc.setGravity(0.0, 0.0, -9.81)
         bc.setTimeStep(self.dt)
         bc.setPhysicsEngineParameter(numSubSteps=0, deterministicOverlappingPairs=1)
         self._add_floor()
-        self.robots = [self._load_robot() for _ in range(n_robots)]
+        self.robots = [self._load_robot() for _ in range(self.n_robots)]
         self.joint_indices = self._find_joints(self.robots[0])
         self._link_index = self._find_links(self.robots[0])
-        self.human_capsules = tuple(human_capsules)
         self.human_bones = [self._add_capsule(c) for c in self.human_capsules]
-        self._bone_i = np.array([c.i for c in self.human_capsules], dtype=int)
-        self._bone_j = np.array([c.j for c in self.human_capsules], dtype=int)
-        self.loads = [self._add_load() for _ in range(n_loads)]
-        for xy in (stations or {}).values():
+        self.loads = [self._add_load() for _ in range(cfg["n_loads"])]
+        for xy in cfg["stations"].values():
             self._add_station_marker(xy)
 
     # ------------------------------------------------------------------ building
@@ -332,11 +372,47 @@ class BulletWorld:
     def n_bodies(self) -> int:
         return self._bc.getNumBodies()
 
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def client_id(self) -> int:
+        """The PyBullet physics client id (see :func:`is_connected`)."""
+        return self._bc._client
+
     def close(self) -> None:
         """Disconnect the client; calling it twice is harmless."""
         if not self._closed:
             self._bc.disconnect()
             self._closed = True
+
+    def reopen(self) -> None:
+        """Reconnect a closed world: a new client with the same scene (a no-op when open)."""
+        if self._closed:
+            self._connect()
+
+    def __getstate__(self) -> dict[str, Any]:
+        # A PyBullet client is a process-local connection id: a copy gets its own client,
+        # rebuilt from the constructor arguments, with the joint states and body poses.
+        state: dict[str, Any] = {"config": self._config, "closed": self._closed}
+        if not self._closed:
+            state["joints"] = self.joint_state()
+            state["poses"] = [
+                self._bc.getBasePositionAndOrientation(b) for b in (*self.human_bones, *self.loads)
+            ]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self._configure(state["config"])
+        if state["closed"]:
+            return
+        self._connect()
+        self.reset_robots(*state["joints"])
+        for body, (position, orientation) in zip(
+            (*self.human_bones, *self.loads), state["poses"], strict=True
+        ):
+            self._bc.resetBasePositionAndOrientation(body, position, orientation)
 
     def _check_joint_array(self, arr: np.ndarray, name: str) -> np.ndarray:
         if self._closed:
@@ -349,6 +425,37 @@ class BulletWorld:
         if not np.all(np.isfinite(arr)):
             raise ConfigurationError(f"{name} contains NaN or inf")
         return arr
+
+
+# The one GUI world of the process: PyBullet allows a single GUI connection per process.
+_gui_world: weakref.ref[BulletWorld] | None = None
+
+
+def is_connected(client_id: int) -> bool:
+    """Whether PyBullet physics client ``client_id`` is connected (tests, diagnostics)."""
+    return bool(pybullet.getConnectionInfo(physicsClientId=client_id)["isConnected"])
+
+
+def _gui_mode(requested: bool, *, warn: bool = True) -> bool:
+    """Whether a world asking for the GUI gets it: it falls back to DIRECT, with a
+    HeadlessGuiWarning, without a display or while another GUI world is open."""
+    if not requested:
+        return False
+    if not _display_available():
+        # PyBullet's GUI without an X server prints "cannot connect to X server" and
+        # blocks forever instead of failing.
+        reason = "no display (DISPLAY is not set)"
+    elif _gui_world is not None and (w := _gui_world()) is not None and not w.closed:
+        reason = "another PyBullet GUI is open in this process (one per process)"
+    else:
+        return True
+    if warn:
+        warnings.warn(
+            f"render_mode='human': {reason}; running headless (DIRECT) and showing "
+            "nothing. Use render_mode='rgb_array' for frames.",
+            HeadlessGuiWarning, stacklevel=5,
+        )
+    return False
 
 
 def _display_available() -> bool:

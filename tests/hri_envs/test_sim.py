@@ -8,20 +8,26 @@ torque the plant felt is reconstructed from its measured motion, tau = M qdd_mea
 
 from __future__ import annotations
 
+import copy
+import pickle
 import runpy
+import subprocess
 import sys
+import warnings
+import weakref
 from pathlib import Path
 
 import matplotlib.image
 import numpy as np
 import pytest
 
+from hri_envs import sim
 from hri_envs.cell import WorkCell
 from hri_envs.core import TransportCore
-from hri_envs.errors import ConfigurationError, StateError
+from hri_envs.errors import ConfigurationError, HeadlessGuiWarning, StateError
 from hri_envs.formation import initial_configuration
 from hri_envs.robot import DEFAULT_LIMITS, RobotDynamicsParams
-from hri_envs.sim import BulletWorld, CameraSpec
+from hri_envs.sim import BulletWorld, CameraSpec, is_connected
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 N_ROBOTS = 3
@@ -250,12 +256,87 @@ def test_bad_world_options_raise(kwargs, match):
         BulletWorld(**{**base, **kwargs})
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the guard is Linux-only")
-def test_gui_without_a_display_fails_fast_instead_of_hanging(monkeypatch):
-    monkeypatch.delenv("DISPLAY", raising=False)
-    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    with pytest.raises(ConfigurationError, match="needs a display"):
-        new_world(gui=True)
+def _no_display(monkeypatch) -> None:
+    monkeypatch.setattr(sim, "_display_available", lambda: False)
+
+
+def test_gui_without_a_display_falls_back_to_direct_with_one_warning(monkeypatch):
+    """PyBullet's GUI without an X server blocks forever; the world runs headless instead,
+    and says so once (not again when it reopens)."""
+    _no_display(monkeypatch)
+    with pytest.warns(HeadlessGuiWarning, match="no display") as record:
+        w = new_world(gui=True)
+    assert len(record) == 1
+    assert not w.gui and is_connected(w.client_id)
+    w.close()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        w.reopen()
+    assert not w.gui
+    w.close()
+
+
+def test_gui_is_granted_with_a_display_and_only_to_one_world_at_a_time(monkeypatch):
+    """The mode choice (no GUI is opened here): with a display the first GUI world gets
+    the GUI; PyBullet allows one per process, so a second one falls back."""
+    monkeypatch.setattr(sim, "_display_available", lambda: True)
+    assert sim._gui_mode(True)
+    assert not sim._gui_mode(False)
+    holder = new_world()  # stands in for an open GUI world
+    monkeypatch.setattr(sim, "_gui_world", weakref.ref(holder))
+    with pytest.warns(HeadlessGuiWarning, match="another PyBullet GUI is open"):
+        assert not sim._gui_mode(True)
+    holder.close()  # closed: the GUI is free again
+    assert sim._gui_mode(True)
+
+
+def test_a_closed_world_reopens_with_the_same_scene(world):
+    w = new_world(stations={"A": (1.0, 2.0)}, n_loads=2)
+    bodies = w.n_bodies
+    w.close()
+    w.reopen()
+    assert w.n_bodies == bodies
+    w.reset_robots(Q0, np.zeros_like(Q0))
+    np.testing.assert_array_equal(w.joint_state()[0], Q0)
+    w.close()
+
+
+@pytest.mark.parametrize("copy_fn", [
+    pytest.param(lambda w: pickle.loads(pickle.dumps(w)), id="pickle"),
+    pytest.param(copy.deepcopy, id="deepcopy"),
+])
+def test_a_copied_world_has_its_own_client_and_the_same_state(copy_fn):
+    w = new_world()
+    qd = np.full_like(Q0, 0.01)
+    w.reset_robots(Q0, qd)
+    w.run_inner_loop(np.full_like(Q0, 0.05), STEPS_PER_CONTROL)
+    c = copy_fn(w)
+    assert c.client_id != w.client_id
+    for got, want in zip(c.joint_state(), w.joint_state(), strict=True):
+        np.testing.assert_array_equal(got, want)
+    c.run_inner_loop(np.full_like(Q0, 0.05), STEPS_PER_CONTROL)
+    w.run_inner_loop(np.full_like(Q0, 0.05), STEPS_PER_CONTROL)
+    for got, want in zip(c.joint_state(), w.joint_state(), strict=True):
+        np.testing.assert_array_equal(got, want)  # the same dynamics from the same state
+    c.close()
+    assert is_connected(w.client_id)  # closing the copy leaves the original alone
+    w.close()
+    closed = copy_fn(w)
+    assert closed.closed
+
+
+BANNERS = ("pybullet build time", "argv[0]")
+
+
+def test_library_use_prints_no_pybullet_banner():
+    """Import, make, reset, close in a fresh interpreter: nothing on stdout or stderr."""
+    code = ("import gymnasium as gym, hri_envs; env = gym.make('hri_envs/CooperativeTransport-v0');"
+            " env.reset(seed=0); env.close(); env.reset(seed=0); env.close()")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, cwd=REPO_ROOT, check=True)
+    for banner in BANNERS:
+        assert banner not in done.stdout and banner not in done.stderr, (done.stdout,
+                                                                          done.stderr)
 
 
 def test_close_twice_is_harmless_and_a_closed_world_refuses_work():

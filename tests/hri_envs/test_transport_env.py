@@ -29,7 +29,7 @@ from hri_envs.errors import StateError
 from hri_envs.human import MAX_WALKING_SPEED
 from hri_envs.kinematics import forward_kinematics
 from hri_envs.robot import DEFAULT_LIMITS
-from hri_envs.sim import CameraSpec
+from hri_envs.sim import CameraSpec, is_connected
 from hri_envs.task import analytic_pose
 from hri_envs.transport_env import N_ACTION, OBS_C_DOT, CooperativeTransportEnv
 from shields.field import safety_field
@@ -462,8 +462,21 @@ def test_close_works_twice_and_a_closed_env_refuses_to_step():
     env.close()
     with pytest.raises(StateError):
         env.step(np.zeros(N_ACTION, dtype=np.float32))
-    with pytest.raises(StateError):
-        env.reset(seed=0)
+
+
+def test_reset_after_close_reconnects_and_replays_the_episode():
+    """SB3's check_env(skip_render_check=False) closes the env, then resets it."""
+    env = make_env()
+    action = np.full(N_ACTION, 0.1, np.float32)
+    first = [env.reset(seed=3)[0], env.step(action)[0]]
+    old_client = env.core.sim.client_id
+    env.close()
+    assert not is_connected(old_client)
+    again = [env.reset(seed=3)[0], env.step(action)[0]]
+    assert is_connected(env.core.sim.client_id)
+    for a, b in zip(first, again, strict=True):
+        np.testing.assert_array_equal(a, b)
+    env.close()
 
 
 # ---------------------------------------------------------------- resources
