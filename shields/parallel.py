@@ -13,33 +13,27 @@ agent's action (the human's) reaches the env untouched::
 
 Every agent's ``info`` gains ``info["shield"]`` (the keys of ``CBFShield``'s:
 :func:`~shields.wrappers.summarize_reports` plus ``fallback_total``); the step's
-other keys are kept.
+other keys are kept. As with ``CBFShield``, wall-clock times are on
+``wrapper.timings`` and in ``info`` only with ``timings=True``.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
+from gymnasium.utils import RecordConstructorArgs
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from shields.cbf import CBFParams
 from shields.filter import ShieldReport
 from shields.qp import SolveFn
-from shields.state import ShieldState
-from shields.wrappers import (
-    check_shieldable,
-    filter_control_tick,
-    make_filter,
-    step_shield_info,
-    summarize_reports,
-)
+from shields.wrappers import ShieldHookMixin, ShieldTimings, check_shieldable, make_filter
 
 __all__ = ["ParallelCBFShield"]
 
 
-class ParallelCBFShield(BaseParallelWrapper):
+class ParallelCBFShield(ShieldHookMixin, BaseParallelWrapper, RecordConstructorArgs):
     """Filter the robots' and the scaler's actions of any policies through the CBF QP.
 
     Args:
@@ -49,10 +43,12 @@ class ParallelCBFShield(BaseParallelWrapper):
         params: CBF gains and solver settings; keyword overrides of
             :class:`shields.cbf.CBFParams` may be given instead (``gamma_F=2.0``).
         solve: optional solver injection (tests, custom backends).
+        timings: also put the step's wall-clock times in ``info["shield"]``.
 
     Attributes:
         filter: the :class:`SafetyFilter` (its ``counts`` and ``last`` result).
         tick_reports: the reports of the last step's control ticks.
+        timings: :class:`~shields.wrappers.ShieldTimings`, running wall-clock statistics.
 
     Raises:
         IncompatibleEnvError (TypeError): the env does not provide the interface.
@@ -64,13 +60,20 @@ class ParallelCBFShield(BaseParallelWrapper):
         params: CBFParams | None = None,
         *,
         solve: SolveFn | None = None,
+        timings: bool = False,
         **overrides: Any,
     ) -> None:
         check_shieldable(env.unwrapped)
-        super().__init__(env)
+        RecordConstructorArgs.__init__(
+            self, params=params, solve=solve, timings=timings, _disable_deepcopy=True,
+            **overrides,
+        )
+        BaseParallelWrapper.__init__(self, env)
         self.params, self.filter = make_filter(params, solve, overrides)
+        self.record_timings = bool(timings)
+        self.timings = ShieldTimings()
         self.tick_reports: list[ShieldReport] = []
-        env.unwrapped.set_control_filter(self._on_control_tick)
+        self._install_hook()
 
     @property
     def max_cycles(self) -> int:
@@ -81,35 +84,23 @@ class ParallelCBFShield(BaseParallelWrapper):
     def max_cycles(self, value: int) -> None:
         self.env.max_cycles = value
 
-    def _on_control_tick(
-        self, state: ShieldState, c_ddot: float, delta_u: np.ndarray
-    ) -> tuple[float, np.ndarray]:
-        return filter_control_tick(self.filter, self.tick_reports, state, c_ddot, delta_u)
-
     def reset(self, seed: int | None = None, options: dict | None = None):
         self.tick_reports = []
+        self._install_hook()
         observations, infos = self.env.reset(seed=seed, options=options)
         return observations, {  # as CBFShield.reset: the summary of no tick
-            agent: {**info, "shield": summarize_reports([])} for agent, info in infos.items()
+            agent: {**info, "shield": self._reset_info()} for agent, info in infos.items()
         }
 
     def step(self, actions):
         self.tick_reports = []
         observations, rewards, terminations, truncations, infos = self.env.step(actions)
-        return (
-            observations, rewards, terminations, truncations,
-            self._with_shield(infos, self.tick_reports),
-        )
+        return observations, rewards, terminations, truncations, self._with_shield(infos)
 
     def close(self) -> None:
-        self.env.unwrapped.set_control_filter(None)
+        self._remove_hook()
         super().close()
 
-    def _with_shield(
-        self, infos: dict[str, dict], reports: list[ShieldReport]
-    ) -> dict[str, dict]:
+    def _with_shield(self, infos: dict[str, dict]) -> dict[str, dict]:
         """Each agent's info with its own copy of ``info["shield"]`` (CBFShield.step's keys)."""
-        return {
-            agent: {**info, "shield": step_shield_info(self.filter, reports)}
-            for agent, info in infos.items()
-        }
+        return {agent: {**info, "shield": self._step_info()} for agent, info in infos.items()}

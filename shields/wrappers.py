@@ -7,15 +7,28 @@ env's control-tick hook, so the QP runs every control tick on the held policy
 action, and adds ``info["shield"]`` to every step, keeping every other key.
 The PettingZoo counterpart, ``shields.parallel.ParallelCBFShield``, shares
 :func:`filter_control_tick` and :func:`step_shield_info`.
+
+``info`` is a pure function of the seed and the actions (Gymnasium's and
+PettingZoo's determinism checkers compare two runs): the wall-clock solve and
+filter times are kept on the wrapper as running statistics (``wrapper.timings``,
+a :class:`ShieldTimings`) and enter ``info["shield"]`` only with ``timings=True``.
+
+The env holds the wrapper's hook through a :class:`ControlTickHook`, which
+refers to the wrapper weakly: no reference cycle, so a dropped wrapper frees its
+PyBullet client at once. Copies (pickle, deepcopy, cloudpickle) of a wrapper
+install their own hook on their own copy of the env.
 """
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.utils import RecordConstructorArgs
 
 from shields.cbf import CBFParams
 from shields.errors import IncompatibleEnvError
@@ -49,34 +62,133 @@ def make_filter(
     return params, SafetyFilter(params, solve=solve)
 
 
-def summarize_reports(reports: Sequence[ShieldReport]) -> dict[str, Any]:
+TIMING_KEYS = ("solve_time_s", "filter_time_s")
+
+
+def summarize_reports(
+    reports: Sequence[ShieldReport], *, timings: bool = False
+) -> dict[str, Any]:
     """One step's ``info["shield"]`` from the reports of its control ticks.
 
-    status is the worst tick's, slack and correction the largest, solve_time_s
-    the sum, active the union of the active rows.
+    status is the worst tick's, slack and correction the largest, active the union
+    of the active rows; with ``timings``, solve_time_s and filter_time_s are the
+    sums of the ticks' wall-clock times (not reproducible from the seed).
     """
     if not reports:
-        return {
-            "status": "optimal", "slack": 0.0, "correction": 0.0, "solve_time_s": 0.0,
+        summary: dict[str, Any] = {
+            "status": "optimal", "slack": 0.0, "correction": 0.0,
             "active": [], "ticks": 0, "status_counts": dict.fromkeys(STATUSES, 0),
             "fallback_reason": None,
         }
+        if timings:
+            summary.update(dict.fromkeys(TIMING_KEYS, 0.0))
+        return summary
     worst = max(reports, key=lambda r: _SEVERITY[r.status])
     counts = dict.fromkeys(STATUSES, 0)
     for r in reports:
         counts[r.status] += 1
-    return {
+    summary = {
         "status": worst.status,
         "slack": float(max(r.slack for r in reports)),
         "correction": float(max(r.correction for r in reports)),
-        "solve_time_s": float(sum(r.solve_time_s for r in reports)),
-        "filter_time_s": float(sum(r.filter_time_s for r in reports)),
         "active": sorted({name for r in reports for name in r.active}),
         "ticks": len(reports),
         "status_counts": counts,
         "fallback_reason": worst.fallback_reason,
         "field_margin": float(reports[-1].field_margin),
     }
+    if timings:
+        summary["solve_time_s"] = float(sum(r.solve_time_s for r in reports))
+        summary["filter_time_s"] = float(sum(r.filter_time_s for r in reports))
+    return summary
+
+
+@dataclass
+class ShieldTimings:
+    """Running wall-clock statistics of a wrapper's filter calls since construction.
+
+    Attributes:
+        ticks: filter calls.
+        solve_time_s, filter_time_s: their summed solve and whole-filter times.
+        filter_time_max_s: the longest filter call.
+    """
+
+    ticks: int = 0
+    solve_time_s: float = 0.0
+    filter_time_s: float = 0.0
+    filter_time_max_s: float = 0.0
+
+    def add(self, report: ShieldReport) -> None:
+        self.ticks += 1
+        self.solve_time_s += report.solve_time_s
+        self.filter_time_s += report.filter_time_s
+        self.filter_time_max_s = max(self.filter_time_max_s, report.filter_time_s)
+
+    @property
+    def filter_time_mean_s(self) -> float:
+        """Mean filter time per control tick (NaN before the first)."""
+        return self.filter_time_s / self.ticks if self.ticks else float("nan")
+
+
+class ControlTickHook:
+    """What a shield wrapper installs with ``set_control_filter``.
+
+    It calls the wrapper's ``_on_control_tick`` through a weak reference, so the env
+    does not keep its wrapper alive (no cycle). If the wrapper is gone while the env
+    is still stepped, the held filter keeps filtering: an unfiltered action never
+    passes.
+    """
+
+    def __init__(self, wrapper: Any, flt: SafetyFilter) -> None:
+        self._wrapper = weakref.ref(wrapper)
+        self._filter = flt
+
+    def __call__(
+        self, state: ShieldState, c_ddot: float, delta_u: np.ndarray
+    ) -> tuple[float, np.ndarray]:
+        wrapper = self._wrapper()
+        if wrapper is None:
+            return filter_control_tick(self._filter, [], state, c_ddot, delta_u)
+        return wrapper._on_control_tick(state, c_ddot, delta_u)
+
+
+class ShieldHookMixin:
+    """The hook, timing and copy plumbing shared by :class:`CBFShield` and
+    :class:`shields.parallel.ParallelCBFShield` (``self.env``, ``self.filter``)."""
+
+    filter: SafetyFilter
+    tick_reports: list[ShieldReport]
+    timings: ShieldTimings
+    record_timings: bool
+
+    def _install_hook(self) -> None:
+        """(Re)install the hook: at construction, on every reset (close() removes it)
+        and on a copy."""
+        self._hook = ControlTickHook(self, self.filter)
+        self.env.unwrapped.set_control_filter(self._hook)
+
+    def _on_control_tick(
+        self, state: ShieldState, c_ddot: float, delta_u: np.ndarray
+    ) -> tuple[float, np.ndarray]:
+        out = filter_control_tick(self.filter, self.tick_reports, state, c_ddot, delta_u)
+        self.timings.add(self.tick_reports[-1])
+        return out
+
+    def _step_info(self) -> dict[str, Any]:
+        return step_shield_info(self.filter, self.tick_reports, timings=self.record_timings)
+
+    def _reset_info(self) -> dict[str, Any]:
+        return summarize_reports([], timings=self.record_timings)
+
+    def _remove_hook(self) -> None:
+        self.env.unwrapped.set_control_filter(None)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k != "_hook"}  # a weak reference
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._install_hook()  # the copied env was copied without the original's hook
 
 
 def filter_control_tick(
@@ -101,14 +213,16 @@ def filter_control_tick(
     )
 
 
-def step_shield_info(flt: SafetyFilter, reports: Sequence[ShieldReport]) -> dict[str, Any]:
+def step_shield_info(
+    flt: SafetyFilter, reports: Sequence[ShieldReport], *, timings: bool = False
+) -> dict[str, Any]:
     """``info["shield"]`` of one step: :func:`summarize_reports` plus ``fallback_total``."""
-    summary = summarize_reports(reports)
+    summary = summarize_reports(reports, timings=timings)
     summary["fallback_total"] = int(flt.counts["fallback"])
     return summary
 
 
-class CBFShield(gym.Wrapper):
+class CBFShield(ShieldHookMixin, gym.Wrapper, RecordConstructorArgs):
     """Filter every action of any policy through the CBF trajectory-scaling QP.
 
     Args:
@@ -116,6 +230,13 @@ class CBFShield(gym.Wrapper):
         params: CBF gains and solver settings; keyword overrides of
             :class:`shields.cbf.CBFParams` may be given instead (``gamma_F=2.0``).
         solve: optional solver injection (tests, custom backends).
+        timings: also put the step's wall-clock ``solve_time_s`` and ``filter_time_s``
+            in ``info["shield"]`` (then ``info`` is no longer reproducible from the seed).
+
+    Attributes:
+        filter: the :class:`SafetyFilter` (its ``counts`` and ``last`` result).
+        tick_reports: the reports of the last step's control ticks.
+        timings: :class:`ShieldTimings`, running wall-clock statistics.
 
     Raises:
         IncompatibleEnvError (TypeError): the env does not provide the interface.
@@ -127,31 +248,37 @@ class CBFShield(gym.Wrapper):
         params: CBFParams | None = None,
         *,
         solve: SolveFn | None = None,
+        timings: bool = False,
         **overrides: Any,
     ) -> None:
         check_shieldable(env.unwrapped)
-        super().__init__(env)
+        # gym.make(wrapper.spec) rebuilds the wrapper from these (before Wrapper.__init__).
+        RecordConstructorArgs.__init__(
+            self, params=params, solve=solve, timings=timings, _disable_deepcopy=True,
+            **overrides,
+        )
+        gym.Wrapper.__init__(self, env)
         self.params, self.filter = make_filter(params, solve, overrides)
+        self.record_timings = bool(timings)
+        self.timings = ShieldTimings()
         self.tick_reports: list[ShieldReport] = []
-        env.unwrapped.set_control_filter(self._on_control_tick)
-
-    def _on_control_tick(self, state, c_ddot: float, delta_u: np.ndarray):
-        return filter_control_tick(self.filter, self.tick_reports, state, c_ddot, delta_u)
+        self._install_hook()
 
     def reset(self, **kwargs):
         self.tick_reports = []
+        self._install_hook()
         obs, info = self.env.reset(**kwargs)
         info = dict(info)
-        info["shield"] = summarize_reports([])
+        info["shield"] = self._reset_info()
         return obs, info
 
     def step(self, action):
         self.tick_reports = []
         obs, reward, terminated, truncated, info = self.env.step(action)
         info = dict(info)
-        info["shield"] = step_shield_info(self.filter, self.tick_reports)
+        info["shield"] = self._step_info()
         return obs, reward, terminated, truncated, info
 
     def close(self):
-        self.env.unwrapped.set_control_filter(None)
+        self._remove_hook()
         super().close()

@@ -36,10 +36,9 @@ CHARGE_SPEED = 1.6           # m/s
 #: centroid: it then stands inside the formation (as tests/shields/shield_scenarios.py).
 CHARGE_STOP_RADIUS = 0.6
 EQUIVALENCE_CYCLES = 70      # the charge reaches the formation at t ~ 5.5 s
-TIMING_KEYS = ("solve_time_s", "filter_time_s")
 SHIELD_KEYS = {
-    "status", "slack", "correction", "solve_time_s", "filter_time_s", "active", "ticks",
-    "status_counts", "fallback_reason", "field_margin", "fallback_total",
+    "status", "slack", "correction", "active", "ticks", "status_counts", "fallback_reason",
+    "field_margin", "fallback_total",
 }
 
 
@@ -65,11 +64,11 @@ def run(human: str, shielded: bool, cycles: int = ENCOUNTER_CYCLES, **charge_kw)
     obs, _ = env.reset(seed=0)
     totals = {"robot_caused": 0, "violations": 0, "fallback": 0, "cycles": 0}
     while env.agents:
-        actions = env.unwrapped.split_team_action(policy.predict(obs["scaler"])[0])
-        if "human" in env.agents:
-            actions["human"] = charge(obs["human"], **charge_kw)
+        actions = env.unwrapped.split_team_action(policy.predict(obs["scaler_0"])[0])
+        if "human_0" in env.agents:
+            actions["human_0"] = charge(obs["human_0"], **charge_kw)
         obs, _, _, _, infos = env.step(actions)
-        info = infos["scaler"]
+        info = infos["scaler_0"]
         totals["robot_caused"] += info["robot_caused_violation_ticks"]
         totals["violations"] += info["violation_ticks"]
         totals["cycles"] += 1
@@ -103,7 +102,7 @@ def test_parallel_api_with_the_shield(human):
 def test_every_agent_gets_the_shield_info_with_cbfshield_keys():
     env = ParallelCBFShield(ct.parallel_env(human="agent"))
     _, infos = env.reset(seed=0)
-    reset_keys = SHIELD_KEYS - {"fallback_total", "filter_time_s", "field_margin"}
+    reset_keys = SHIELD_KEYS - {"fallback_total", "field_margin"}
     assert all(set(i["shield"]) == reset_keys for i in infos.values())
     actions = {a: env.action_space(a).sample() for a in env.agents}
     _, _, _, _, infos = env.step(actions)
@@ -115,8 +114,8 @@ def test_every_agent_gets_the_shield_info_with_cbfshield_keys():
         assert set(info["shield"]) == SHIELD_KEYS, agent
         assert info["shield"]["ticks"] == 10
         assert set(info) == set(ginfo) | ({"human_command", "reward_human_margin"}
-                                          if agent == "human" else set())
-    assert infos["robot_0"]["shield"] is not infos["scaler"]["shield"]
+                                          if agent == "human_0" else set())
+    assert infos["robot_0"]["shield"] is not infos["scaler_0"]["shield"]
     genv.close()
     env.close()
 
@@ -138,12 +137,6 @@ def test_close_removes_the_hook():
 
 
 # --------------------------------------------------------------------------- 2. same QP
-def _strip_timing(x):
-    if isinstance(x, dict):
-        return {k: _strip_timing(v) for k, v in x.items() if k not in TIMING_KEYS}
-    return x
-
-
 def test_same_filter_as_cbfshield_bit_identical():
     """The shielded parallel env with a charging human agent == shielded Gymnasium env
     whose velocity human gets the same command each step."""
@@ -157,13 +150,13 @@ def test_same_filter_as_cbfshield_bit_identical():
     for _ in range(EQUIVALENCE_CYCLES):
         action = policy.predict(gobs)[0]
         actions = penv.unwrapped.split_team_action(action)
-        actions["human"] = charge(pobs["human"], stop_radius=0.0)
-        genv.unwrapped.set_human_velocity(np.clip(actions["human"].astype(float), -1.6, 1.6))
+        actions["human_0"] = charge(pobs["human_0"], stop_radius=0.0)
+        genv.unwrapped.set_human_velocity(np.clip(actions["human_0"].astype(float), -1.6, 1.6))
         pobs, prew, _, _, pinfo = penv.step(actions)
         gobs, grew, _, _, ginfo = genv.step(action)
-        np.testing.assert_array_equal(pobs["scaler"], gobs)
-        assert prew["scaler"] == grew
-        assert data_equivalence(_strip_timing(pinfo["scaler"]), _strip_timing(ginfo))
+        np.testing.assert_array_equal(pobs["scaler_0"], gobs)
+        assert prew["scaler_0"] == grew
+        assert data_equivalence(pinfo["scaler_0"], ginfo)
         statuses.add(ginfo["shield"]["status"])
     assert "relaxed" in statuses  # the QP did act, not only pass the action through
     penv.close()
@@ -180,14 +173,14 @@ def test_the_human_action_passes_untouched():
         outs = []
         for e in envs:
             actions = {a: np.ones(e.action_space(a).shape, np.float32) for a in e.agents}
-            actions["human"] = command
+            actions["human_0"] = command
             outs.append(e.step(actions))
         obs = [out[0] for out in outs]
-        shielded_info, plain_info = (out[-1]["human"] for out in outs)
+        shielded_info, plain_info = (out[-1]["human_0"] for out in outs)
         np.testing.assert_array_equal(shielded_info["human_command"], plain_info["human_command"])
         # the human's own state (pelvis position and velocity) does not see the shield
-        np.testing.assert_array_equal(obs[0]["human"][:4], obs[1]["human"][:4])
-    assert outs[0][-1]["scaler"]["shield"]["correction"] > 0.0
+        np.testing.assert_array_equal(obs[0]["human_0"][:4], obs[1]["human_0"][:4])
+    assert outs[0][-1]["scaler_0"]["shield"]["correction"] > 0.0
     for e in envs:
         e.close()
 
