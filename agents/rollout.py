@@ -93,8 +93,7 @@ def quiet_native_output() -> Iterator[None]:
 def make_env(config: EnvConfig) -> gym.Env:
     """The env of ``config``, built directly (not through ``gym.make``).
 
-    ``gym.make`` adds the registered ``max_episode_steps`` (1500 policy steps,
-    150 s at 10 Hz), which would truncate a 100 Hz run at 15 s.
+    No ``gym.make`` wrappers: the env truncates itself after ``max_episode_time``.
     """
     from hri_envs.transport_env import CooperativeTransportEnv
     from shields import CBFShield
@@ -108,7 +107,8 @@ def make_env(config: EnvConfig) -> gym.Env:
             max_episode_time=config.max_episode_time,
             camera=config.camera,
         )
-    return CBFShield(env) if config.shielded else env
+    # timings: the reproduction reports the shield's time per tick from info["shield"]
+    return CBFShield(env, timings=True) if config.shielded else env
 
 
 def control_period(env: gym.Env) -> float:

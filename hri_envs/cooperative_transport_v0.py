@@ -23,13 +23,15 @@ agent          action                   meaning
 =============  =======================  ===============================================
 ``robot_i``    ``Box(-1, 1, (8,))``     delta_u of robot i, scaled by
                                         ``delta_u_max = [0.5, 0.5, 20, 20, 20, 35, 45, 45]``
-``scaler``     ``Box(-1, 1, (1,))``     c_ddot, scaled by ``c_ddot_max = 10`` s/s^2
-``human``      ``Box(-1.6, 1.6, (2,))`` planar walking velocity (m/s), norm-clipped to
+``scaler_0``   ``Box(-1, 1, (1,))``     c_ddot, scaled by ``c_ddot_max = 10`` s/s^2
+``human_0``    ``Box(-1.6, 1.6, (2,))`` planar walking velocity (m/s), norm-clipped to
                                         1.6 m/s; only with ``human="agent"``
 =============  =======================  ===============================================
 
-Robot and scaler actions are scaled exactly like the Gymnasium env's
-(``[scaler, robot_0, robot_1, robot_2]`` is its 25-d action). Out-of-box
+Agent names follow PettingZoo's ``<kind>_<number>`` (``SCALER``, ``HUMAN``; renamed
+from ``scaler`` and ``human``, see CHANGELOG.md). Robot and scaler actions are scaled
+exactly like the Gymnasium env's (``[scaler_0, robot_0, robot_1, robot_2]`` is
+its 25-d action). Out-of-box
 actions are clipped to the box; a missing or unknown agent, a wrong shape,
 NaN or inf raise :class:`~hri_envs.errors.ConfigurationError` (a ValueError)
 naming the agent. Actions are held for ``control_hz / policy_hz`` control
@@ -38,12 +40,12 @@ ticks; the human command is applied through ``TransportCore.set_human_velocity``
 
 Observations
 ------------
-* ``scaler``: the Gymnasium env's observation (119,), same layout
+* ``scaler_0``: the Gymnasium env's observation (119,), same layout
   (``hri_envs.transport_env``), so a single-agent policy such as
   ``agents.policies.PaperController`` reads it unchanged.
 * ``robot_i``: the same 119 entries followed by a one-hot robot index (3,)
   (a ``(122,)`` Box), so a policy shared by the robots can tell them apart.
-* ``human`` (a ``(28,)`` Box), world frame, m and m/s:
+* ``human_0`` (a ``(28,)`` Box), world frame, m and m/s:
 
   =============  ====  =====================================================
   slice          size  content
@@ -83,7 +85,8 @@ Every agent's ``info`` carries the Gymnasium env's keys (``safety_field``,
 
 Episodes end for all agents at once: termination on task completion (and on
 human-robot contact if ``terminate_on_contact``), truncation after exactly
-``max_cycles`` steps. The randomness (the scripted human's jitter) is drawn
+``max_cycles`` steps (default: 150 s of simulated time,
+``ceil(150 * policy_hz)``). The randomness (the scripted human's jitter) is drawn
 from the generator seeded by ``reset(seed=...)``.
 """
 
@@ -99,6 +102,7 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from hri_envs.cell import WorkCell
+from hri_envs.checks import check_env_numbers, check_jitter, check_positive_int
 from hri_envs.core import CELL_FIELD_MIN, Rates, SafetySpec, TickRecord, TransportCore
 from hri_envs.errors import ConfigurationError, StateError
 from hri_envs.human import MAX_WALKING_SPEED
@@ -113,10 +117,12 @@ from hri_envs.human_views import (
 )
 from hri_envs.sim import CameraSpec
 from hri_envs.views import (
+    DEFAULT_EPISODE_TIME_S,
     N_ACTION,
     OBS_DIM,
     RewardWeights,
     delta_u_scale,
+    episode_steps,
     is_terminal,
     physical_to_team_action,
     run_policy_step,
@@ -143,14 +149,13 @@ __all__ = [
     "raw_env",
 ]
 
-SCALER = "scaler"
-HUMAN = "human"
+SCALER = "scaler_0"
+HUMAN = "human_0"
 HUMAN_MODES = ("scripted", "agent", "none")
 HUMAN_REWARDS = ("adversarial", "cooperative")
 _CORE_HUMAN = {"scripted": "scripted", "agent": "velocity", "none": "none"}
 JOINTS_PER_ROBOT = 8
 HUMAN_SPEED_MAX = MAX_WALKING_SPEED
-DEFAULT_MAX_CYCLES = 1500  # 150 s at the default policy rate, as the Gymnasium env
 N_ROBOTS_DEFAULT = 3
 ROBOT_OBS_DIM = OBS_DIM + N_ROBOTS_DEFAULT
 STATE_DIM = OBS_DIM + HUMAN_OBS_DIM
@@ -160,9 +165,10 @@ class CooperativeTransportParallelEnv(ParallelEnv):
     """Robots, time scaler and (optionally) human as PettingZoo agents (module docstring).
 
     Args:
-        render_mode: "rgb_array" (headless TinyRenderer) or "human" (PyBullet GUI).
+        render_mode: "rgb_array" (headless TinyRenderer) or "human" (PyBullet GUI;
+            without a display headless, with one HeadlessGuiWarning).
         physics_hz, control_hz, policy_hz: the three rates.
-        human: "scripted" (timed waypoints, no human agent), "agent" (the ``human``
+        human: "scripted" (timed waypoints, no human agent), "agent" (the ``human_0``
             agent commands its walking velocity) or "none".
         human_reward: "adversarial" or "cooperative" (module docstring).
         human_schedule: [(t, x, y), ...]; the scripted human's waypoints, and the
@@ -170,7 +176,8 @@ class CooperativeTransportParallelEnv(ParallelEnv):
         human_jitter: (time jitter s, position jitter m) of the scripted human,
             drawn at each reset from the seeded generator; None for none.
         field_min: F-bar_min (default: this cell's calibrated 68; the paper's is 33).
-        max_cycles: truncate after exactly this many steps.
+        max_cycles: truncate after exactly this many steps; default: 150 s of
+            simulated time at ``policy_hz``, as the Gymnasium env.
         terminate_on_contact: end the episode when the human touches a robot.
         cell: the work cell layout.
         reward_weights: weights of the task reward (robots and scaler).
@@ -197,7 +204,7 @@ class CooperativeTransportParallelEnv(ParallelEnv):
         human_schedule: list[tuple[float, float, float]] | None = None,
         human_jitter: tuple[float, float] | None = None,
         field_min: float = CELL_FIELD_MIN,
-        max_cycles: int = DEFAULT_MAX_CYCLES,
+        max_cycles: int | None = None,
         terminate_on_contact: bool = True,
         cell: WorkCell | None = None,
         reward_weights: RewardWeights | None = None,
@@ -214,6 +221,11 @@ class CooperativeTransportParallelEnv(ParallelEnv):
             raise ConfigurationError(
                 f"human_reward must be one of {HUMAN_REWARDS}, got {human_reward!r}"
             )
+        check_env_numbers(physics_hz=physics_hz, control_hz=control_hz, policy_hz=policy_hz,
+                          field_min=field_min)
+        human_jitter = check_jitter(human_jitter)
+        if max_cycles is None:
+            max_cycles = episode_steps(DEFAULT_EPISODE_TIME_S, policy_hz)
         self.render_mode = render_mode
         self.human_mode = human
         self.human_reward = human_reward
@@ -489,13 +501,7 @@ class CooperativeTransportParallelEnv(ParallelEnv):
 
 
 def _check_max_cycles(max_cycles: Any) -> int:
-    if (
-        isinstance(max_cycles, bool)
-        or not isinstance(max_cycles, int | np.integer)
-        or max_cycles < 1
-    ):
-        raise ConfigurationError(f"max_cycles must be an integer >= 1, got {max_cycles!r}")
-    return int(max_cycles)
+    return check_positive_int("max_cycles", max_cycles)
 
 
 def parallel_env(**kwargs: Any) -> CooperativeTransportParallelEnv:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hri_envs.checks import check_weights
 from hri_envs.core import TickRecord, TransportCore
 from hri_envs.skeleton import HumanState
 from hri_envs.views import (
@@ -35,6 +36,9 @@ class HumanRewardWeights:
 
     progress: float = 1.0
     contact: float = 10.0
+
+    def __post_init__(self) -> None:
+        check_weights("human_reward_weights", self)
 
 
 def goal_distance(core: TransportCore, goal: np.ndarray) -> float:

@@ -74,16 +74,20 @@ key                               content
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import EnvSpec
 
 from hri_envs.cell import WorkCell
+from hri_envs.checks import check_env_numbers, check_jitter, check_number
 from hri_envs.core import CELL_FIELD_MIN, Rates, SafetySpec, TickRecord, TransportCore
 from hri_envs.errors import StateError
 from hri_envs.sim import CameraSpec
 from hri_envs.views import (
+    DEFAULT_EPISODE_TIME_S,
     FIELD_CLIP,
     MARGIN_CLIP,
     N_ACTION,
@@ -93,6 +97,7 @@ from hri_envs.views import (
     TRACKING_SCALE,
     RewardWeights,
     delta_u_scale,
+    episode_steps,
     is_terminal,
     physical_to_team_action,
     run_policy_step,
@@ -102,6 +107,7 @@ from hri_envs.views import (
     team_observation,
     team_observation_bounds,
 )
+from shields.cbf import CBFParams
 
 __all__ = [
     "FIELD_CLIP",
@@ -120,7 +126,9 @@ class CooperativeTransportEnv(gym.Env):
     """Human-multi-robot cooperative transport (see the module docstring).
 
     Args:
-        render_mode: "rgb_array" (headless TinyRenderer) or "human" (PyBullet GUI).
+        render_mode: "rgb_array" (headless TinyRenderer) or "human" (PyBullet GUI;
+            without a display it runs headless and shows nothing, with one
+            ``hri_envs.errors.HeadlessGuiWarning``).
         physics_hz, control_hz, policy_hz: the three rates.
         human: "scripted" (timed waypoints), "velocity" (set_human_velocity or
             ``human_policy(t, points) -> (vx, vy)``) or "none".
@@ -129,7 +137,9 @@ class CooperativeTransportEnv(gym.Env):
         human_jitter: (time jitter s, position jitter m) applied at each reset
             from ``self.np_random``; None for none.
         field_min: F-bar_min (default: this cell's calibrated 68; the paper's is 33).
-        max_episode_time: truncate after this many simulated seconds.
+        max_episode_time: truncate after this many simulated seconds, i.e. after
+            ``max_episode_steps = ceil(max_episode_time * policy_hz)`` steps (also
+            the ``spec.max_episode_steps`` that ``gym.make`` records).
         terminate_on_contact: end the episode when the human touches a robot (the
             human's body never pushes the robots; a touch is measured, not simulated).
         cell: the work cell layout.
@@ -137,6 +147,7 @@ class CooperativeTransportEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+    _spec: EnvSpec | None = None
 
     def __init__(
         self,
@@ -150,7 +161,7 @@ class CooperativeTransportEnv(gym.Env):
         human_jitter: tuple[float, float] | None = None,
         human_policy: Callable[[float, np.ndarray], np.ndarray] | None = None,
         field_min: float = CELL_FIELD_MIN,
-        max_episode_time: float = 150.0,
+        max_episode_time: float = DEFAULT_EPISODE_TIME_S,
         terminate_on_contact: bool = True,
         cell: WorkCell | None = None,
         reward_weights: RewardWeights | None = None,
@@ -160,8 +171,10 @@ class CooperativeTransportEnv(gym.Env):
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}"
             )
-        if not np.isfinite(max_episode_time) or max_episode_time <= 0:
-            raise ValueError(f"max_episode_time must be positive, got {max_episode_time}")
+        check_env_numbers(physics_hz=physics_hz, control_hz=control_hz, policy_hz=policy_hz,
+                          field_min=field_min)
+        check_number("max_episode_time", max_episode_time, low=0.0)
+        human_jitter = check_jitter(human_jitter)
         self.render_mode = render_mode
         self.core = TransportCore(
             cell=cell,
@@ -175,6 +188,7 @@ class CooperativeTransportEnv(gym.Env):
         )
         self.metadata = {**self.metadata, "render_fps": policy_hz}
         self.max_episode_time = float(max_episode_time)
+        self.max_episode_steps = episode_steps(self.max_episode_time, policy_hz)
         self.terminate_on_contact = bool(terminate_on_contact)
         self.reward_weights = reward_weights or RewardWeights()
         self.camera = camera or CameraSpec()
@@ -184,6 +198,18 @@ class CooperativeTransportEnv(gym.Env):
         self.observation_space = gym.spaces.Box(obs_low, obs_high, (OBS_DIM,), np.float32)
         self._episode_over = True
         self._started = False
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        return self._spec
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        # The registration has no step limit (it depends on policy_hz, a keyword): the
+        # spec gym.make sets records the derived one, for libraries that read it.
+        if value is not None and value.max_episode_steps is None:
+            value = dataclasses.replace(value, max_episode_steps=self.max_episode_steps)
+        self._spec = value
 
     # ------------------------------------------------------------------ public helpers
     @property
@@ -268,3 +294,17 @@ class CooperativeTransportEnv(gym.Env):
 
     def _info(self, records: list[TickRecord], reward_terms: dict[str, float]) -> dict:
         return step_info(self.core, records, reward_terms)
+
+
+def make_shielded(*, shield_params: CBFParams | None = None, **env_kwargs) -> gym.Env:
+    """Entry point of ``hri_envs/CooperativeTransportShielded-v0``.
+
+    :class:`CooperativeTransportEnv` with ``env_kwargs`` behind
+    :class:`shields.CBFShield` with ``shield_params`` (default: the paper's)::
+
+        gym.make("hri_envs/CooperativeTransportShielded-v0", policy_hz=20,
+                 shield_params=CBFParams(gamma_F=0.3))
+    """
+    from shields import CBFShield
+
+    return CBFShield(CooperativeTransportEnv(**env_kwargs), params=shield_params)

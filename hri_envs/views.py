@@ -9,10 +9,12 @@ layouts are documented in ``hri_envs.transport_env``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from hri_envs.checks import check_weights
 from hri_envs.core import TickRecord, TransportCore
 
 N_ACTION = 25
@@ -30,6 +32,13 @@ PROGRESS_BOUND = (-1.0, 2.0)  # c / T (c < 0 only under a policy that reverses t
 C_DOT_BOUND = 10.0  # s/s, ten times the nominal speed
 TRACKING_BOUND = 1.0e4  # mm, mrad
 HUMAN_SPEED_BOUND = 10.0  # m/s, > any human's pelvis speed (MAX_WALKING_SPEED = 1.6)
+DEFAULT_EPISODE_TIME_S = 150.0  # simulated seconds before truncation, both envs
+
+
+def episode_steps(max_episode_time: float, policy_hz: float) -> int:
+    """Policy steps in ``max_episode_time`` s at ``policy_hz``: the step at which the env
+    truncates itself (its time reaches the limit; a partial last period counts)."""
+    return max(1, math.ceil(max_episode_time * policy_hz - 1e-6))
 
 
 @dataclass(frozen=True)
@@ -42,6 +51,9 @@ class RewardWeights:
     tracking: float = 1.0
     completion: float = 10.0
     contact: float = 10.0
+
+    def __post_init__(self) -> None:
+        check_weights("reward_weights", self)
 
 
 def delta_u_scale(core: TransportCore) -> np.ndarray:

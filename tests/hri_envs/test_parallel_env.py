@@ -54,11 +54,11 @@ def test_agents_spaces_and_metadata():
     env = ct.parallel_env(human="agent")
     assert env.metadata["name"] == "cooperative_transport_v0"
     assert set(env.metadata["render_modes"]) == {"rgb_array", "human"}
-    assert env.possible_agents == [*ROBOTS, "scaler", "human"]
-    assert ct.parallel_env().possible_agents == [*ROBOTS, "scaler"]
+    assert env.possible_agents == [*ROBOTS, "scaler_0", "human_0"]
+    assert ct.parallel_env().possible_agents == [*ROBOTS, "scaler_0"]
     shapes = {a: env.action_space(a).shape for a in env.possible_agents}
-    assert shapes == {**dict.fromkeys(ROBOTS, (8,)), "scaler": (1,), "human": (2,)}
-    np.testing.assert_array_equal(env.action_space("human").high, np.float32(HUMAN_SPEED))
+    assert shapes == {**dict.fromkeys(ROBOTS, (8,)), "scaler_0": (1,), "human_0": (2,)}
+    np.testing.assert_array_equal(env.action_space("human_0").high, np.float32(HUMAN_SPEED))
     assert env.action_space("robot_0").low.tolist() == [-1.0] * 8
     for a in env.possible_agents:
         assert env.action_space(a) is env.action_space(a)
@@ -71,7 +71,7 @@ def test_agents_spaces_and_metadata():
     assert env.state().shape == (ct.STATE_DIM,)
     # robot_i sees the team observation plus its one-hot index
     for i, r in enumerate(ROBOTS):
-        np.testing.assert_array_equal(obs[r][: ct.OBS_DIM], obs["scaler"])
+        np.testing.assert_array_equal(obs[r][: ct.OBS_DIM], obs["scaler_0"])
         np.testing.assert_array_equal(obs[r][ct.OBS_DIM :], np.eye(3)[i])
     with pytest.raises(ValueError, match="unknown agent 'robot_7'"):
         env.action_space("robot_7")
@@ -114,9 +114,9 @@ def test_two_instances_are_bit_identical_over_500_cycles():
 def test_the_seed_draws_the_human_jitter():
     kwargs = dict(human="scripted", human_jitter=SEED_JITTER)
     env = ct.parallel_env(**kwargs)
-    first = env.reset(seed=1)[0]["scaler"]
-    again = env.reset(seed=1)[0]["scaler"]
-    other = env.reset(seed=2)[0]["scaler"]
+    first = env.reset(seed=1)[0]["scaler_0"]
+    again = env.reset(seed=1)[0]["scaler_0"]
+    other = env.reset(seed=2)[0]["scaler_0"]
     np.testing.assert_array_equal(first, again)
     assert not np.array_equal(first, other)
     env.close()
@@ -135,7 +135,7 @@ def test_truncation_lands_exactly_at_max_cycles(human):
         assert all(truncations.values()) == (cycle == TRUNCATION_CYCLES)
         assert not any(truncations.values()) or cycle == TRUNCATION_CYCLES
     assert env.agents == []
-    assert infos["scaler"]["t"] == pytest.approx(TRUNCATION_CYCLES / 10.0)
+    assert infos["scaler_0"]["t"] == pytest.approx(TRUNCATION_CYCLES / 10.0)
     with pytest.raises(StateError, match="reset"):
         env.step({})
     env.reset()
@@ -151,7 +151,7 @@ def test_the_team_sees_what_the_gymnasium_env_shows():
     pobs, pinfo = penv.reset(seed=0)
     gobs, ginfo = genv.reset(seed=0)
     for _ in range(EQUIVALENCE_CYCLES):
-        np.testing.assert_array_equal(pobs["scaler"], gobs)
+        np.testing.assert_array_equal(pobs["scaler_0"], gobs)
         assert all(data_equivalence(pinfo[a], ginfo) for a in penv.possible_agents)
         action = policy.predict(gobs)[0]
         action[1:] = np.random.default_rng(len(gobs)).uniform(-0.2, 0.2, 24)
@@ -166,7 +166,7 @@ def test_split_and_join_the_team_action():
     env = ct.parallel_env()
     a = np.linspace(-1, 1, 25).astype(np.float32)
     split = env.split_team_action(a)
-    assert set(split) == {*ROBOTS, "scaler"}
+    assert set(split) == {*ROBOTS, "scaler_0"}
     np.testing.assert_array_equal(env.team_action(split), a)
     env.reset(seed=0)
     c_ddot, delta_u = env.action_to_physical(split)
@@ -190,12 +190,12 @@ def agent_env():
     [
         ("robot_1", np.zeros(7), r"'robot_1' must have shape \(8,\), got \(7,\)"),
         ("robot_0", np.zeros((1, 8)), r"'robot_0' must have shape \(8,\), got \(1, 8\)"),
-        ("scaler", np.zeros(2), r"'scaler' must have shape \(1,\)"),
-        ("scaler", 0.5, r"'scaler' must have shape \(1,\), got \(\)"),
-        ("human", np.zeros(3), r"'human' must have shape \(2,\)"),
+        ("scaler_0", np.zeros(2), r"'scaler_0' must have shape \(1,\)"),
+        ("scaler_0", 0.5, r"'scaler_0' must have shape \(1,\), got \(\)"),
+        ("human_0", np.zeros(3), r"'human_0' must have shape \(2,\)"),
         ("robot_2", np.full(8, np.nan), r"'robot_2' contains NaN or inf"),
-        ("scaler", np.array([np.inf]), r"'scaler' contains NaN or inf"),
-        ("human", np.array([0.0, np.nan]), r"'human' contains NaN or inf"),
+        ("scaler_0", np.array([np.inf]), r"'scaler_0' contains NaN or inf"),
+        ("human_0", np.array([0.0, np.nan]), r"'human_0' contains NaN or inf"),
         ("robot_0", ["a"] * 8, r"'robot_0' must be a numeric array of shape \(8,\)"),
     ],
 )
@@ -221,8 +221,8 @@ def test_a_missing_or_unknown_agent_is_named(agent_env):
 def test_the_scripted_human_is_no_agent():
     env = ct.parallel_env(human="scripted")
     env.reset(seed=0)
-    actions = {**_zero_actions(env), "human": np.zeros(2, np.float32)}
-    with pytest.raises(ValueError, match=r"unknown agent\(s\) \['human'\]"):
+    actions = {**_zero_actions(env), "human_0": np.zeros(2, np.float32)}
+    with pytest.raises(ValueError, match=r"unknown agent\(s\) \['human_0'\]"):
         env.step(actions)
     env.close()
 
@@ -242,38 +242,38 @@ def test_bad_configuration():
 # --------------------------------------------------------------------------- the human
 def test_the_human_command_is_norm_clipped(agent_env):
     agent_env.reset(seed=0)
-    actions = {**_zero_actions(agent_env), "human": np.array([1.6, 1.6], np.float32)}
+    actions = {**_zero_actions(agent_env), "human_0": np.array([1.6, 1.6], np.float32)}
     _, _, _, _, infos = agent_env.step(actions)
-    command = infos["human"]["human_command"]
+    command = infos["human_0"]["human_command"]
     assert np.linalg.norm(command) == pytest.approx(HUMAN_SPEED)
     assert command[0] == pytest.approx(command[1])
-    assert "human_command" not in infos["scaler"]
+    assert "human_command" not in infos["scaler_0"]
 
 
 def test_adversarial_reward_is_minus_the_safety_margin(agent_env):
     obs, _ = agent_env.reset(seed=0)
     _, rewards, _, _, infos = agent_env.step(_zero_actions(agent_env))
-    margin = (infos["human"]["safety_field"] - CELL_FIELD_MIN) / CELL_FIELD_MIN
+    margin = (infos["human_0"]["safety_field"] - CELL_FIELD_MIN) / CELL_FIELD_MIN
     # the human stands still and the robots too (t < 3 s): F is constant over the step
-    assert rewards["human"] == pytest.approx(-margin, rel=1e-9)
-    assert rewards["human"] == infos["human"]["reward_human_margin"]
-    assert rewards["robot_0"] == rewards["scaler"] == pytest.approx(
-        sum(v for k, v in infos["scaler"].items() if k.startswith("reward_"))
+    assert rewards["human_0"] == pytest.approx(-margin, rel=1e-9)
+    assert rewards["human_0"] == infos["human_0"]["reward_human_margin"]
+    assert rewards["robot_0"] == rewards["scaler_0"] == pytest.approx(
+        sum(v for k, v in infos["scaler_0"].items() if k.startswith("reward_"))
     )
 
 
 def test_cooperative_reward_is_progress_towards_bs2():
     env = ct.parallel_env(human="agent", human_reward="cooperative")
     obs, _ = env.reset(seed=0)
-    to_goal = obs["human"][19:21] / np.linalg.norm(obs["human"][19:21])
+    to_goal = obs["human_0"][19:21] / np.linalg.norm(obs["human_0"][19:21])
     total = 0.0
     for _ in range(10):
-        actions = {**_zero_actions(env), "human": (HUMAN_SPEED * to_goal).astype(np.float32)}
+        actions = {**_zero_actions(env), "human_0": (HUMAN_SPEED * to_goal).astype(np.float32)}
         obs, rewards, _, _, infos = env.step(actions)
-        total += rewards["human"]
-        assert infos["human"]["reward_human_contact"] == 0.0
+        total += rewards["human_0"]
+        assert infos["human_0"]["reward_human_contact"] == 0.0
     # 1 s of walking from rest straight at BS2: the metres walked, less than 1.6 m
-    walked = np.linalg.norm(obs["human"][0:2] - np.array(WorkCell().human_start))
+    walked = np.linalg.norm(obs["human_0"][0:2] - np.array(WorkCell().human_start))
     assert total == pytest.approx(walked, rel=1e-3)
     assert 0.5 < total < HUMAN_SPEED * 1.0
     env.close()
@@ -290,7 +290,7 @@ def test_render_rgb_array():
 def test_no_human():
     env = ct.parallel_env(human="none", max_cycles=3)
     obs, infos = env.reset(seed=0)
-    assert infos["scaler"]["safety_field"] == np.inf
+    assert infos["scaler_0"]["safety_field"] == np.inf
     assert not env.state()[ct.OBS_DIM :].any()
     while env.agents:
         obs, *_ = env.step(_zero_actions(env))
