@@ -7,18 +7,29 @@ the same actions, bit for bit.
 
 from __future__ import annotations
 
+import re
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import data_equivalence
-from pettingzoo.test import max_cycles_test, parallel_api_test, parallel_seed_test
+from pettingzoo.test import (
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    parallel_seed_test,
+    render_test,
+)
 
 import hri_envs  # noqa: F401  (registers the Gymnasium env)
 from agents.policies import PaperController
 from hri_envs import cooperative_transport_v0 as ct
+from hri_envs import sim
 from hri_envs.cell import WorkCell
 from hri_envs.core import CELL_FIELD_MIN
-from hri_envs.errors import StateError
+from hri_envs.errors import HeadlessGuiWarning, StateError
+from hri_envs.sim import CameraSpec
 
 API_CYCLES = 25
 SEED_CYCLES = 500
@@ -44,6 +55,31 @@ def test_parallel_api(human):
 
 def test_pettingzoo_max_cycles_test():
     max_cycles_test(ct)
+
+
+def test_agent_names_follow_pettingzoo_naming():
+    """``<descriptor>_<number>``: PettingZoo's AEC api_test warns otherwise."""
+    env = ct.env(human="agent", max_cycles=API_CYCLES)
+    assert all(re.fullmatch(r"[a-z]+_[0-9]+", a) for a in env.possible_agents)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        api_test(env, num_cycles=API_CYCLES)
+    assert not [w for w in caught if "<descriptor>_<number>" in str(w.message)]
+    env.close()
+
+
+def test_pettingzoo_render_test_passes_without_a_display(monkeypatch):
+    """render_test builds render_mode="human" envs: headless, they render None."""
+    monkeypatch.setattr(sim, "_display_available", lambda: False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HeadlessGuiWarning)
+        render_test(lambda render_mode=None: ct.env(render_mode=render_mode,
+                                                    camera=CameraSpec(width=64, height=48)))
+
+
+def test_max_cycles_defaults_to_150_s_at_the_policy_rate():
+    assert ct.parallel_env().max_cycles == 1500
+    assert ct.parallel_env(policy_hz=20.0).max_cycles == 3000
 
 
 def test_pettingzoo_seed_test_with_a_human_agent():

@@ -7,7 +7,9 @@ module-scoped fixture; so is a 500-step scripted run of two identically seeded e
 
 from __future__ import annotations
 
+import copy
 import gc
+import pickle
 import re
 import resource
 import time
@@ -16,6 +18,7 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cloudpickle
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -23,9 +26,9 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from gymnasium.utils.passive_env_checker import env_render_passive_checker
 
 import hri_envs  # noqa: F401  (registers the env id)
-from hri_envs import transport_env
+from hri_envs import sim, transport_env
 from hri_envs.core import TickRecord
-from hri_envs.errors import StateError
+from hri_envs.errors import HeadlessGuiWarning, StateError
 from hri_envs.human import MAX_WALKING_SPEED
 from hri_envs.kinematics import forward_kinematics
 from hri_envs.robot import DEFAULT_LIMITS
@@ -108,22 +111,94 @@ def documented_info_keys() -> set[str]:
 
 # ---------------------------------------------------------------- API conformance
 def test_gymnasium_env_checker_passes_without_warnings():
+    """Default arguments: the render check makes render_mode="human", which runs
+    headless here (its HeadlessGuiWarning is the one warning allowed)."""
     env = gym.make(ENV_ID)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        # The render check would open render_mode="human" (the PyBullet GUI): headless
-        # rendering is checked below with render_mode="rgb_array".
-        gym_check_env(env.unwrapped, skip_render_check=True)
+        warnings.filterwarnings("ignore", category=HeadlessGuiWarning)
+        gym_check_env(env.unwrapped)
     env.close()
 
 
-def test_stable_baselines3_env_checker_passes_without_warnings():
+def test_human_render_mode_without_a_display_warns_once_and_renders_nothing(monkeypatch):
+    monkeypatch.setattr(sim, "_display_available", lambda: False)
+    with pytest.warns(HeadlessGuiWarning) as record:
+        env = make_env(render_mode="human")
+        env.reset(seed=0)
+        env.close()
+        env.reset(seed=0)  # reconnects without a second warning
+    assert len(record) == 1
+    assert env.render() is None and not env.core.sim.gui
+    env.close()
+
+
+def test_stable_baselines3_env_checker_with_its_render_check():
+    """SB3's render check closes the env and then resets it."""
     sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
-    env = gym.make(ENV_ID)
+    env = gym.make(ENV_ID, render_mode="rgb_array", camera=SMALL_CAMERA)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        sb3_checker.check_env(env, warn=True)
+        sb3_checker.check_env(env, warn=True, skip_render_check=False)
     env.close()
+
+
+# A policy step at 100 Hz with 100 Hz physics is one physics step: a cheap long episode.
+CHEAP_STEPS = {"policy_hz": 100.0, "physics_hz": 100.0, "human": "none"}
+LONG_EPISODE_S = 15.5  # past the 1500 steps (15 s at 100 Hz) once fixed at registration
+
+
+def test_the_step_limit_follows_max_episode_time_and_policy_hz():
+    assert gym.make(ENV_ID).spec.max_episode_steps == 1500
+    env = gym.make(ENV_ID, max_episode_time=LONG_EPISODE_S, **CHEAP_STEPS)
+    assert env.spec.max_episode_steps == round(LONG_EPISODE_S * CHEAP_STEPS["policy_hz"])
+    env.reset(seed=0)
+    steps, done = 0, False
+    while not done:
+        _, _, terminated, truncated, info = env.step(np.zeros(N_ACTION, np.float32))
+        steps, done = steps + 1, terminated or truncated
+    assert truncated and not terminated
+    assert steps == env.spec.max_episode_steps
+    assert info["t"] == pytest.approx(LONG_EPISODE_S)
+    env.close()
+    remade = gym.make(env.spec)  # the recorded limit becomes a TimeLimit: the same step
+    assert remade.spec.max_episode_steps == steps
+    remade.close()
+
+
+COPIES = {
+    "pickle": lambda e: pickle.loads(pickle.dumps(e)),
+    "deepcopy": copy.deepcopy,
+    "cloudpickle": lambda e: cloudpickle.loads(cloudpickle.dumps(e)),
+}
+
+
+@pytest.mark.parametrize("copy_fn", COPIES.values(), ids=COPIES.keys())
+def test_a_copy_is_an_independent_env_that_carries_the_state(copy_fn):
+    env = gym.make(ENV_ID, human_jitter=(1.0, 0.3))
+    env.reset(seed=4)
+    for _ in range(3):
+        env.step(env.action_space.sample())
+    twin = copy_fn(env)
+    assert twin.unwrapped.core.sim.client_id != env.unwrapped.core.sim.client_id
+    action = np.full(N_ACTION, 0.1, np.float32)
+    for _ in range(2):  # the same state: the same continuation, bit for bit
+        assert_same(env.step(action), twin.step(action), "step")
+    twin.step(-action)  # moves the twin only
+    assert not np.array_equal(twin.unwrapped.core.q, env.unwrapped.core.q)
+    twin.close()
+    env.step(action)  # the original runs on after its copy closed
+    assert_same(twin.reset(seed=5), env.reset(seed=5), "reset")  # the copy reconnects
+    env.close()
+    twin.close()
+
+
+def test_a_fresh_env_copies_before_its_first_reset():
+    twin = copy.deepcopy(make_env())
+    with pytest.raises(StateError, match="reset"):
+        twin.step(np.zeros(N_ACTION, np.float32))
+    twin.reset(seed=0)
+    twin.close()
 
 
 def test_rgb_array_rendering_returns_an_image():
