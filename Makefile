@@ -8,8 +8,8 @@ reproduce:  ## install, then run the paper's scenario shielded and unshielded, w
 	$(PYTHON) -m pip install -q -e .
 	hri reproduce --out $(OUT)
 
-test:  ## install with the test and RL extras, then run the test suite
-	$(PYTHON) -m pip install -q -e ".[dev,rl]"
+test:  ## install with the test, RL and video extras, then run the test suite
+	$(PYTHON) -m pip install -q -e ".[dev,rl,video]"
 	$(PYTHON) -m pytest -q
 
 test-slow:  ## the long runs behind the `slow` marker (full training, full reproduction)
