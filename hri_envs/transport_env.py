@@ -70,6 +70,15 @@ key                               content
 ``tracking_error_rot``            the same over orientation entries, last tick (rad)
 ``control_ticks``                 control ticks run in the step (0 at reset)
 ================================  ======================================================
+
+The cost: ``info["cost"]`` is binary per policy step, as Safety-Gymnasium and
+OmniSafe count it against a cost threshold. Two continuous alternatives follow
+from the same ``info``: the fraction of violating ticks,
+``violation_ticks / control_ticks``, and the relative shortfall below F-bar_min,
+``max(0, -safety_margin_min) / safety_field_min`` (0 while safe, larger the
+deeper the violation). ``hri_envs.safe_rl.CostStepAdapter(env, cost=...)``
+returns any of the three as a separate step value,
+``(obs, reward, cost, terminated, truncated, info)``.
 """
 
 from __future__ import annotations
