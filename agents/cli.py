@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -66,6 +67,22 @@ def _load_simulator_quietly() -> None:
         import hri_envs.sim  # noqa: F401  (the one module that imports pybullet)
 
 
+RL_MODULES = ("torch", "stable_baselines3")
+
+
+def _require_rl(what: str) -> None:
+    """InputError, before --out is made, if the ``rl`` extra is not installed."""
+    from agents.errors import InputError
+
+    for name in RL_MODULES:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            raise InputError(
+                f"{what} needs the rl extra ({name} is missing): pip install 'hri-envs[rl]'"
+            ) from None
+
+
 def _print_files(files: dict[str, Path]) -> None:
     print("\nwrote:")
     for path in files.values():
@@ -93,6 +110,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_compare(args: argparse.Namespace) -> int:
     from agents.output import prepare_out_dir
 
+    if args.human is not None:
+        _require_rl("compare --human")
     out = prepare_out_dir(args.out)
     _load_simulator_quietly()
     from agents.compare import CompareConfig, compare
@@ -146,15 +165,16 @@ def _compare_against_human(args: argparse.Namespace, out: Path, policy) -> int:
 
 def cmd_render(args: argparse.Namespace) -> int:
     from agents.output import prepare_out_dir
+    from agents.render import RenderConfig, render_video, require_video_writer
 
+    require_video_writer(args.format)  # before --out is made and anything is simulated
     out = prepare_out_dir(args.out)
     _load_simulator_quietly()
-    from agents.render import RenderConfig, render_gif
-
     config = RenderConfig(
-        out=out, duration_s=args.duration, seed=args.seed, progress=not args.no_progress
+        out=out, duration_s=args.duration, seed=args.seed, progress=not args.no_progress,
+        format=args.format,
     )
-    path = render_gif(config)
+    path = render_video(config)
     print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB)")
     return EXIT_OK
 
@@ -163,6 +183,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from agents.errors import InputError
     from agents.output import prepare_out_dir
 
+    _require_rl("train")
     out = prepare_out_dir(args.out)
     _load_simulator_quietly()
     from agents.train import train
@@ -187,6 +208,7 @@ def cmd_train_human(args: argparse.Namespace) -> int:
     from agents.errors import InputError
     from agents.output import prepare_out_dir
 
+    _require_rl("train-human")
     out = prepare_out_dir(args.out)
     _load_simulator_quietly()
     from agents.train_human import train_human
@@ -205,14 +227,18 @@ def cmd_train_human(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     """The ``hri`` parser with its subcommands."""
-    from agents.render import DEFAULT_DURATION_S
+    from agents.render import DEFAULT_DURATION_S, FORMATS
 
-    common = OneLineParser(add_help=False)
-    common.add_argument("--out", required=True, metavar="DIR",
-                        help="directory for everything written (created if missing)")
-    common.add_argument("--seed", type=seed_int, default=0, metavar="S",
-                        help="reset seed (compare: of the first episode) (default: 0)")
-    common.add_argument("--no-progress", action="store_true", help="no progress bar")
+    def common(what_seeds: str) -> list[OneLineParser]:
+        """--out, --seed (its help says what it seeds) and --no-progress."""
+        p = OneLineParser(add_help=False)
+        p.add_argument("--out", required=True, metavar="DIR",
+                       help="directory for everything written (created if missing; "
+                       "removed again if a failed command left it empty)")
+        p.add_argument("--seed", type=seed_int, default=0, metavar="S",
+                       help=f"{what_seeds} (default: 0)")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+        return [p]
 
     parser = OneLineParser(
         prog=PROG,
@@ -222,24 +248,27 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     rep = sub.add_parser(
-        "reproduce", parents=[common], help="the paper's Sec. VI scenario and Figs. 2-4",
+        "reproduce", parents=common("the env's reset seed"),
+        help="the paper's Sec. VI scenario and Figs. 2-4",
         description="Run the paper's scenario with PaperController at 100 Hz, shielded and "
         "unshielded; write per-tick CSVs, Figs. 2-4 and summary.json to --out.",
     )
     rep.add_argument("--duration", type=positive_seconds, metavar="SECONDS",
                      help="stop after this many simulated seconds (default: until the task "
-                     "completes, ~64 s shielded)")
+                     "completes: the plan's 63 s, longer where the shield slows it, ~71 s)")
     rep.set_defaults(handler=cmd_reproduce)
 
     cmp_ = sub.add_parser(
-        "compare", parents=[common], help="paired episodes with and without the shield",
+        "compare", parents=common("seed of the first episode (episode k: S + k; also the "
+                                  "bootstrap's)"),
+        help="paired episodes with and without the shield",
         description="Run N paired episodes (seeds S..S+N-1, scripted human with jitter) of "
         "a policy with and without the shield; write episodes.csv, summary.json and "
         "compare.png to --out and print means with 95 % bootstrap CIs.",
     )
     cmp_.add_argument("--policy", default="paper", metavar="POLICY",
                       help="paper, random, adversarial, or the path of a stable-baselines3 "
-                      "PPO/SAC model .zip (default: paper)")
+                      "PPO/SAC model .zip (the rl extra) (default: paper)")
     cmp_.add_argument("--episodes", type=positive_int, default=10, metavar="N",
                       help="paired episodes (default: 10)")
     cmp_.add_argument("--duration", type=positive_seconds, metavar="SECONDS",
@@ -247,31 +276,39 @@ def build_parser() -> argparse.ArgumentParser:
                       "(default: 150)")
     cmp_.add_argument("--human", metavar="PATH",
                       help="a learned human (hri train-human): evaluate the policy against "
-                      "it and the scripted human, shielded and unshielded")
+                      "it and the scripted human, shielded and unshielded (needs the rl "
+                      "extra)")
     cmp_.add_argument("--terminate-on-contact", action="store_true",
                       help="end an episode when the human touches a robot")
     cmp_.set_defaults(handler=cmd_compare)
 
     ren = sub.add_parser(
-        "render", parents=[common], help="a GIF of the shielded reproduction",
+        "render", parents=common("the env's reset seed"),
+        help="a GIF or MP4 of the shielded reproduction",
         description="Film the shielded reproduction from a fixed camera, headless, one "
-        "frame every 0.2 s; write reproduction.gif to --out.",
+        "frame every 0.2 s; write reproduction.gif (or .mp4) to --out.",
     )
+    ren.add_argument("--format", choices=FORMATS, default="gif",
+                     help="gif, or mp4 (needs the video extra: pip install "
+                     "'hri-envs[video]') (default: gif)")
     ren.add_argument("--duration", type=positive_seconds, default=DEFAULT_DURATION_S,
                      metavar="SECONDS",
                      help=f"simulated seconds to film (default: {DEFAULT_DURATION_S:g})")
     ren.set_defaults(handler=cmd_render)
 
     tra = sub.add_parser(
-        "train", parents=[common], help="train a PPO/SAC agent behind the shield",
+        "train", parents=common("seed of the envs and the model"),
+        help="train a PPO/SAC agent behind the shield",
         description="Train a stable-baselines3 agent on CooperativeTransport-v0 with the "
         "shield inside every env (or without it); write the model, checkpoints, logs and "
-        "training_safety.csv to --out.",
+        "training_safety.csv to --out. Needs the rl extra: pip install 'hri-envs[rl]'.",
     )
-    tra.add_argument("--algo", choices=("ppo", "sac"), default="ppo", help="(default: ppo)")
+    tra.add_argument("--algo", choices=("ppo", "sac"), default="ppo",
+                     help="the stable-baselines3 algorithm (default: ppo)")
     tra.add_argument("--timesteps", type=positive_int, required=True, metavar="N",
                      help="environment steps to train for")
-    tra.add_argument("--shield", choices=("on", "off"), default="on", help="(default: on)")
+    tra.add_argument("--shield", choices=("on", "off"), default="on",
+                     help="the CBF shield in every training env (default: on)")
     tra.add_argument("--n-envs", type=positive_int, default=1, metavar="K",
                      help="parallel envs (SubprocVecEnv when > 1) (default: 1)")
     tra.add_argument("--no-residual", action="store_true",
@@ -280,9 +317,11 @@ def build_parser() -> argparse.ArgumentParser:
     tra.set_defaults(handler=cmd_train)
 
     hum = sub.add_parser(
-        "train-human", parents=[common], help="train an adversarial human (PPO)",
+        "train-human", parents=common("seed of the envs and the model"),
+        help="train an adversarial human (PPO)",
         description="Train the human agent of the PettingZoo env with PPO to lower the "
-        "safety margin against the PaperController robots; write human_model.zip to --out.",
+        "safety margin against the PaperController robots; write human_model.zip to --out. "
+        "Needs the rl extra: pip install 'hri-envs[rl]'.",
     )
     hum.add_argument("--steps", type=positive_int, required=True, metavar="N",
                      help="environment steps to train for")
@@ -320,6 +359,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help, or a usage error already printed
         return exc.code if isinstance(exc.code, int) else EXIT_INPUT_ERROR
     handler: Callable[[argparse.Namespace], int] = args.handler
+    from agents.output import new_directories, remove_empty_directories
+
+    created = new_directories(args.out) if getattr(args, "out", None) else []
+    code: int | None = None
+    try:
+        code = _run(handler, args)
+        return code
+    finally:
+        if code != EXIT_OK:  # a failed command leaves no empty --out behind
+            remove_empty_directories(created)
+
+
+def _run(handler: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
+    """The command's exit code; bad input and the library's errors in one line."""
     try:
         return handler(args)
     except KeyboardInterrupt:

@@ -203,13 +203,14 @@ class Comparison:
         }
 
 
-def run_episode(env: Any, spec: PolicySpec, seed: int, bar: Progress, done: float,
-                horizon: float) -> EpisodeMetrics:
-    """One episode; moves ``bar`` from ``done`` towards ``done + 1`` with simulated time."""
+def run_episode(env: Any, spec: PolicySpec, seed: int, bar: Progress,
+                label: str) -> EpisodeMetrics:
+    """One episode; ``bar`` shows ``label`` and the simulated time after its count."""
     meter = EpisodeMeter(dt=control_period(env))
+    cap = env.unwrapped.max_episode_time
     for step in rollout(env, spec.factory(seed), seed=seed):
         meter.update(step)
-        bar.update_to(done + min(step.info["t"] / horizon, 1.0))
+        bar.note(f"{label} t={step.info['t']:.0f}/{cap:.0f} s")
     return meter.result()
 
 
@@ -219,17 +220,17 @@ def compare(config: CompareConfig) -> Comparison:
 
     result = Comparison(config)
     envs = {arm: make_env(config.env_config(arm == "shielded")) for arm in ARMS}
-    horizon = config.duration_s or envs["shielded"].unwrapped.core.trajectory.duration
     try:
-        with Progress(2 * config.episodes, "episodes", enabled=config.progress,
-                      unit="ep") as bar:
+        # whole paired episodes (both arms); the running one is noted after the count
+        with Progress(config.episodes, "paired episodes", enabled=config.progress,
+                      unit="ep", decimals=0) as bar:
             for k in range(config.episodes):
                 seed = config.seed + k
-                for a, arm in enumerate(ARMS):
+                for arm in ARMS:
                     metrics = run_episode(envs[arm], config.policy, seed, bar,
-                                          2 * k + a, horizon)
+                                          f"seed {seed} {arm}")
                     result.records.append(EpisodeRecord(k, seed, arm, metrics))
-                    bar.update_to(2 * k + a + 1)
+                bar.update_to(k + 1)
     finally:
         for env in envs.values():
             env.close()

@@ -33,6 +33,28 @@ def prepare_out_dir(path: str | os.PathLike[str]) -> Path:
     return out
 
 
+def new_directories(path: str | os.PathLike[str]) -> list[Path]:
+    """The directories that creating ``path`` would make, outermost first."""
+    missing = []
+    for d in (Path(path), *Path(path).parents):
+        if d.exists():
+            break
+        missing.append(d)
+    return missing[::-1]
+
+
+def remove_empty_directories(dirs: Sequence[Path]) -> None:
+    """Remove ``dirs`` (outermost first, as :func:`new_directories`) that are empty,
+    innermost first; a directory with anything in it stays, with its parents."""
+    for d in reversed(dirs):
+        try:
+            d.rmdir()
+        except FileNotFoundError:  # never made: its parent may still be
+            continue
+        except OSError:  # not empty: keep it and its parents
+            return
+
+
 CSV_SIGNIFICANT_DIGITS = 8  # far below float64, far above what the simulation resolves
 
 

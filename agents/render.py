@@ -1,4 +1,8 @@
-"""A GIF of the shielded reproduction from a fixed camera, rendered headless."""
+"""A GIF or MP4 of the shielded reproduction from a fixed camera, rendered headless.
+
+MP4 goes through moviepy (the ``video`` extra, which also serves Gymnasium's
+``RecordVideo``): ``pip install 'hri-envs[video]'``.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.progress import Progress
+from agents.errors import InputError
+from agents.progress import Progress, expected_end_s
 from agents.rollout import EnvConfig, make_env, rollout
 
 FRAME_PERIOD_S = 0.2  # one frame every 0.2 simulated seconds, played in real time
@@ -19,7 +24,8 @@ CAMERA_TARGET = (0.0, 1.5, 0.0)
 CAMERA_DISTANCE = 16.5
 CAMERA_YAW = 0.0
 CAMERA_PITCH = -65.0
-GIF_NAME = "reproduction.gif"
+VIDEO_STEM = "reproduction"
+FORMATS = ("gif", "mp4")
 PALETTE_SIZE = 64
 TEXT_XY = (6, 4)
 TEXT_COLOR = (20, 20, 20)
@@ -35,12 +41,18 @@ class RenderConfig:
         duration_s: simulated seconds to film; None: until the task completes.
         seed: the env's reset seed.
         progress: draw a progress bar.
+        format: "gif" or "mp4".
     """
 
     out: Path
     duration_s: float | None = DEFAULT_DURATION_S
     seed: int = 0
     progress: bool = True
+    format: str = "gif"
+
+    def __post_init__(self) -> None:
+        if self.format not in FORMATS:
+            raise InputError(f"format must be one of {FORMATS}, got {self.format!r}")
 
 
 def _camera():
@@ -61,10 +73,37 @@ def annotate(frame: np.ndarray, text: str, warn: bool = False) -> np.ndarray:
     return np.asarray(image)
 
 
-def render_gif(config: RenderConfig) -> Path:
-    """Film the shielded reproduction and write ``out/reproduction.gif``; returns its path."""
-    import imageio.v3 as iio
+def require_video_writer(fmt: str) -> None:
+    """InputError (one line, before any simulation) if ``fmt`` needs a missing package."""
+    if fmt == "mp4":
+        try:
+            import moviepy  # noqa: F401
+        except ImportError as exc:
+            raise InputError(
+                f"writing mp4 needs moviepy ({exc.name} is missing): "
+                "pip install 'hri-envs[video]', or use --format gif"
+            ) from exc
 
+
+def write_video(path: Path, frames: list[np.ndarray], fps: float) -> Path:
+    """Write RGB ``frames`` as a GIF or an MP4 (by the suffix of ``path``)."""
+    if path.suffix == ".mp4":
+        from moviepy import ImageSequenceClip
+
+        ImageSequenceClip(frames, fps=fps).write_videofile(
+            str(path), codec="libx264", audio=False, logger=None
+        )
+    else:
+        import imageio.v3 as iio
+
+        iio.imwrite(path, np.stack(frames), duration=1000.0 / fps, loop=0,
+                    palettesize=PALETTE_SIZE)
+    return path
+
+
+def render_video(config: RenderConfig) -> Path:
+    """Film the shielded reproduction and write ``out/reproduction.<format>``; returns its path."""
+    require_video_writer(config.format)
     from agents.policies import PaperController
     from agents.reproduce import CONTROL_HZ, SCENARIO_TIME_CAP_S
 
@@ -88,12 +127,10 @@ def render_gif(config: RenderConfig) -> Path:
                         f"   c_dot = {info['c_dot']:.2f}   shield: {info['shield']['status']}"
                     )
                     frames.append(annotate(env.render(), text, warn=info["c_dot"] < 1.0))
-                bar.update_to(step.info["t"] if config.duration_s else step.info["c"])
+                t = step.info["t"]
+                bar.update_to(t, None if config.duration_s else
+                              expected_end_s(t, step.info["c"], total))
     finally:
         env.close()
-    path = config.out / GIF_NAME
-    iio.imwrite(
-        path, np.stack(frames), duration=FRAME_PERIOD_S * 1000.0, loop=0,
-        palettesize=PALETTE_SIZE,
-    )
-    return path
+    return write_video(config.out / f"{VIDEO_STEM}.{config.format}", frames,
+                       fps=1.0 / FRAME_PERIOD_S)

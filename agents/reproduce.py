@@ -31,7 +31,7 @@ import numpy as np
 
 from agents.output import write_csv, write_json
 from agents.policies import PaperController
-from agents.progress import Progress
+from agents.progress import Progress, expected_end_s
 from agents.rollout import (
     C_DOT_SLOW_TOL,
     NO_SHIELD_STATUS,
@@ -280,8 +280,10 @@ def run_scenario(
                 his.append(hi)
                 if on_step is not None:
                     on_step(step)
-                # Until-complete runs fill the bar with task progress, truncated ones with time.
-                bar.update_to(step.info["t"] if config.duration_s else step.info["c"])
+                # Simulated time; an until-complete run's end moves out while it is slowed.
+                t = step.info["t"]
+                bar.update_to(t, None if config.duration_s else
+                              expected_end_s(t, step.info["c"], duration))
         n_robots = int(env.unwrapped.core.n_robots)
     finally:
         env.close()

@@ -40,6 +40,7 @@ REQUIRED_COLUMNS = {
 FIGURES = ("fig2_safety_field.png", "fig3_scaling.png", "fig4_accelerations.png")
 PNG_MAGIC = b"\x89PNG"
 GIF_MAGIC = b"GIF8"
+MP4_FTYP = b"ftyp"
 
 
 def run_cli(argv: list[str]) -> tuple[int, str, str]:
@@ -204,6 +205,23 @@ def test_render_writes_a_small_gif(tmp_path):
     assert str(gif) in stdout
 
 
+def test_render_writes_an_mp4(tmp_path):
+    pytest.importorskip("moviepy")
+    code, stdout, stderr = run_cli(["render", "--out", str(tmp_path), "--duration", "0.6",
+                                    "--format", "mp4", "--no-progress"])
+    assert code == 0, stderr
+    data = (tmp_path / "reproduction.mp4").read_bytes()
+    assert data[4:8] == MP4_FTYP
+    assert not (tmp_path / "reproduction.gif").exists()
+
+
+def test_compare_counts_whole_paired_episodes(tmp_path):
+    code, _, stderr = run_cli(["compare", "--policy", "paper", "--episodes", "2",
+                               "--duration", "0.3", "--out", str(tmp_path)])
+    assert code == 0, stderr
+    assert "2/2 ep" in stderr and "4.0" not in stderr and "/4" not in stderr
+
+
 def test_compare_against_a_learned_human(tmp_path):
     """``compare --human``: the policy against a (tiny) learned human and the scripted one."""
     pytest.importorskip("stable_baselines3")
@@ -267,6 +285,50 @@ def test_bad_input_is_one_line_and_exit_2(case, tmp_path):
     assert len(lines) == 1, stderr
     assert "error" in lines[0]
     assert "Traceback" not in stderr + stdout
+    assert not (tmp_path / "out").exists()  # a failed command leaves no empty --out
+
+
+def test_a_failed_command_keeps_an_out_dir_that_existed(tmp_path):
+    out = tmp_path / "existing"
+    out.mkdir()
+    code, _, _ = run_cli(["compare", "--policy", str(tmp_path / "no.zip"), "--out", str(out)])
+    assert code == EXIT_INPUT_ERROR and out.is_dir()
+    nested = tmp_path / "a" / "b" / "c"
+    code, _, _ = run_cli(["compare", "--policy", str(tmp_path / "no.zip"),
+                          "--out", str(nested)])
+    assert code == EXIT_INPUT_ERROR and not (tmp_path / "a").exists()
+
+
+RL_COMMANDS = {
+    "train": ["train", "--timesteps", "10"],
+    "train-human": ["train-human", "--steps", "10"],
+    "compare --human": ["compare", "--human", "human_model.zip"],
+}
+
+
+@pytest.mark.parametrize("missing", ["stable_baselines3", "torch"])
+@pytest.mark.parametrize("command", RL_COMMANDS)
+def test_rl_commands_without_the_rl_extra_say_so_in_one_line(command, missing, tmp_path,
+                                                             monkeypatch):
+    monkeypatch.setitem(sys.modules, missing, None)  # import fails as if not installed
+    out = tmp_path / "out"
+    code, stdout, stderr = run_cli([*RL_COMMANDS[command], "--out", str(out)])
+    assert code == EXIT_INPUT_ERROR
+    assert stderr.strip().splitlines() == [
+        f"hri {command.split()[0]}: error: {command} needs the rl extra ({missing} is "
+        "missing): pip install 'hri-envs[rl]'"
+    ]
+    assert not out.exists()
+
+
+def test_mp4_without_moviepy_says_so_in_one_line(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "moviepy", None)
+    out = tmp_path / "out"
+    code, _, stderr = run_cli(["render", "--format", "mp4", "--out", str(out)])
+    assert code == EXIT_INPUT_ERROR
+    assert len(stderr.strip().splitlines()) == 1
+    assert "pip install 'hri-envs[video]'" in stderr
+    assert not out.exists()
 
 
 def test_installed_script_reports_bad_input_in_one_line(tmp_path):

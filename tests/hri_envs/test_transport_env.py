@@ -143,6 +143,23 @@ def test_stable_baselines3_env_checker_with_its_render_check():
     env.close()
 
 
+def test_record_video_writes_an_mp4(tmp_path):
+    """Gymnasium's RecordVideo (moviepy: the video extra) on the rgb_array env."""
+    pytest.importorskip("moviepy")
+    env = gym.wrappers.RecordVideo(
+        gym.make(ENV_ID, render_mode="rgb_array", camera=SMALL_CAMERA, max_episode_time=0.5),
+        str(tmp_path / "videos"), episode_trigger=lambda episode: True, disable_logger=True,
+    )
+    env.reset(seed=0)
+    done = False
+    while not done:
+        _, _, terminated, truncated, _ = env.step(np.zeros(N_ACTION, np.float32))
+        done = terminated or truncated
+    env.close()
+    videos = list((tmp_path / "videos").glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].read_bytes()[4:8] == b"ftyp"
+
+
 # A policy step at 100 Hz with 100 Hz physics is one physics step: a cheap long episode.
 CHEAP_STEPS = {"policy_hz": 100.0, "physics_hz": 100.0, "human": "none"}
 LONG_EPISODE_S = 15.5  # past the 1500 steps (15 s at 100 Hz) once fixed at registration
