@@ -31,8 +31,17 @@ NOMINAL_COLOR = "tab:gray"
 VIOLATION_COLOR = "tab:red"
 SLOWDOWN_COLOR = "0.88"
 ROBOT_COLORS = ("tab:blue", "tab:green", "tab:purple")
-# F-bar grows without bound as the human walks away; show up to this multiple of F-bar_min.
-FIELD_YMAX_FACTOR = 3.0
+BOUND_COLOR = "0.35"
+# Fig. 4: the robots' torque bounds differ only through small coupling terms (at most
+# ~0.02 m/s^2, 4 % of their half-width, ~4 px, in the reproduction): bounds that stay
+# within this fraction of the half-width of each other are drawn as one line.
+BOUND_MERGE_FRACTION = 0.04
+# Fig. 2: the top panel shows the whole curves (to this factor of their maximum); the
+# zoom panel spans F-bar_min - max(ZOOM_BELOW_FRACTION F-bar_min, 3 x the deepest
+# violation) to ZOOM_ABOVE_FACTOR F-bar_min, where the violations and the minima are.
+FIELD_HEADROOM = 1.05
+ZOOM_BELOW_FRACTION = 0.15
+ZOOM_ABOVE_FACTOR = 1.45
 BASE_JOINTS = ("base_x", "base_y")
 WINDOW_PAD_S = 1.0  # look for an encounter's minimum this far around the slow-down
 
@@ -90,33 +99,50 @@ def _annotate_minimum(
     )
 
 
+def _field_zoom(f_min: float, lowest: float) -> tuple[float, float]:
+    """The zoom panel's y-range: F-bar_min near the bottom, the deepest point inside."""
+    depth = max(f_min - lowest, 0.0)
+    return f_min - max(ZOOM_BELOW_FRACTION * f_min, 3.0 * depth), ZOOM_ABOVE_FACTOR * f_min
+
+
 def plot_safety_field(shielded: TickTable, unshielded: TickTable, path: Path) -> Path:
-    """Fig. 2: F-bar over time, shielded and unshielded, with F-bar_min."""
-    fig, ax = plt.subplots(figsize=(WIDTH_IN, 3.8))
+    """Fig. 2: F-bar over time, shielded and unshielded, with F-bar_min.
+
+    The top panel shows both curves whole; the bottom one zooms on F-bar_min, where
+    the violations (red, F-bar < F-bar_min) and the encounters' minima are.
+    """
+    fig, (ax, zoom) = plt.subplots(
+        2, 1, figsize=(WIDTH_IN, 5.6), sharex=True, gridspec_kw={"height_ratios": (3, 2)}
+    )
     f_min = float(shielded.column("safety_field_min")[0])
-    t_s = shielded.column("t")
-    _shade_slowdowns(ax, t_s, shielded.column("c_dot"), "shield slows the task ($\\dot c<1$)")
+    t_s, f_s = shielded.column("t"), shielded.column("safety_field")
     t_u, f_u = unshielded.column("t"), unshielded.column("safety_field")
-    ax.plot(t_u, f_u, color=UNSHIELDED_COLOR, lw=1.4, label="unshielded")
-    ax.plot(t_s, shielded.column("safety_field"), color=SHIELDED_COLOR, lw=1.6, label="shielded")
+    finite = np.concatenate([f_s[np.isfinite(f_s)], f_u[np.isfinite(f_u)], [f_min]])
     below = f_u < f_min
-    if below.any():
-        ax.fill_between(
-            t_u, f_u, f_min, where=below, color=VIOLATION_COLOR, alpha=0.6, linewidth=0,
-            interpolate=True, label="violation ($\\bar F<\\bar F_{min}$)",
-        )
-    ax.axhline(f_min, color=LIMIT_COLOR, ls="--", lw=1.2, label=f"$\\bar F_{{min}}$ = {f_min:g}")
+    for a in (ax, zoom):
+        _shade_slowdowns(a, t_s, shielded.column("c_dot"),
+                         "shield slows the task ($\\dot c<1$)" if a is ax else None)
+        a.plot(t_u, f_u, color=UNSHIELDED_COLOR, lw=1.4, label="unshielded")
+        a.plot(t_s, f_s, color=SHIELDED_COLOR, lw=1.6, label="shielded")
+        if below.any():
+            a.fill_between(t_u, f_u, f_min, where=below, color=VIOLATION_COLOR, alpha=0.6,
+                           linewidth=0, interpolate=True,
+                           label="violation ($\\bar F<\\bar F_{min}$)")
+        a.axhline(f_min, color=LIMIT_COLOR, ls="--", lw=1.2,
+                  label=f"$\\bar F_{{min}}$ = {f_min:g}")
     for window in slowdown_windows(t_s, shielded.column("c_dot")):
         padded = (window[0] - WINDOW_PAD_S, window[1] + WINDOW_PAD_S)
-        _annotate_minimum(ax, t_s, shielded.column("safety_field"), padded, SHIELDED_COLOR,
-                          above=True)
-        _annotate_minimum(ax, t_u, f_u, padded, UNSHIELDED_COLOR, above=False)
-    ax.set_ylim(0, FIELD_YMAX_FACTOR * f_min)
-    ax.set_xlim(0, max(t_s[-1], t_u[-1]))
-    ax.set_xlabel("t (s)")
+        _annotate_minimum(zoom, t_s, f_s, padded, SHIELDED_COLOR, above=True)
+        _annotate_minimum(zoom, t_u, f_u, padded, UNSHIELDED_COLOR, above=False)
+    ax.set_ylim(0, FIELD_HEADROOM * float(finite.max()))
+    zoom.set_ylim(*_field_zoom(f_min, float(finite.min())))
+    zoom.set_xlim(0, max(t_s[-1], t_u[-1]))
+    zoom.set_xlabel("t (s)")
     ax.set_ylabel("safety field $\\bar F$")
-    ax.set_title("Human safety field (Fig. 2)")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, frameon=False)
+    zoom.set_ylabel("$\\bar F$ near $\\bar F_{min}$")
+    ax.set_title("Human safety field (Fig. 2); below: zoom on $\\bar F_{min}$")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -1.02), ncol=3, frameon=False)
+    fig.align_ylabels((ax, zoom))
     return _save(fig, path)
 
 
@@ -144,29 +170,59 @@ def plot_scaling(shielded: TickTable, path: Path) -> Path:
     return _save(fig, path)
 
 
+def distinct_bounds(bounds: Sequence[np.ndarray], tol: float) -> list[list[int]]:
+    """Group the indices of ``bounds`` (series of one length) whose series stay within
+    ``tol`` of the group's first one everywhere: one line per group is drawn."""
+    groups: list[list[int]] = []
+    for k, series in enumerate(bounds):
+        for group in groups:
+            if np.max(np.abs(series - bounds[group[0]])) <= tol:
+                group.append(k)
+                break
+        else:
+            groups.append([k])
+    return groups
+
+
+def _robots_text(group: Sequence[int]) -> str:
+    names = [str(r + 1) for r in group]
+    if len(names) == 1:
+        return f"robot {names[0]}"
+    if [int(n) for n in names] == list(range(int(names[0]), int(names[-1]) + 1)):
+        return f"robots {names[0]}-{names[-1]}"
+    return "robots " + ", ".join(names)
+
+
 def plot_accelerations(shielded: TickTable, path: Path, n_robots: int = 3) -> Path:
-    """Fig. 4: base joint accelerations of every robot with their torque bounds."""
+    """Fig. 4: base joint accelerations of every robot with their torque bounds.
+
+    Bounds of different robots that agree to BOUND_MERGE_FRACTION of their half-width
+    are drawn as one grey line, their outer envelope (so no robot's measured
+    acceleration seems to cross a bound it kept); a distinct one in the robot's colour.
+    """
     t = shielded.column("t")
     fig, axes = plt.subplots(2, 1, figsize=(WIDTH_IN, 6.0), sharex=True)
+    legend: dict[str, object] = {}
     for ax, joint in zip(axes, BASE_JOINTS):
         for r in range(n_robots):
             color = ROBOT_COLORS[r % len(ROBOT_COLORS)]
-            lo = shielded.column(f"qdd_min_{r}_{joint}")
-            hi = shielded.column(f"qdd_max_{r}_{joint}")
-            ax.plot(t, hi, color=color, ls="--", lw=0.9, alpha=0.8)
-            ax.plot(t, lo, color=color, ls="--", lw=0.9, alpha=0.8,
-                    label=f"robot {r + 1} bounds")
-            ax.plot(t, shielded.column(f"qdd_{r}_{joint}"), color=color, lw=1.3,
-                    label=f"robot {r + 1} measured")
+            (line,) = ax.plot(t, shielded.column(f"qdd_{r}_{joint}"), color=color, lw=1.3)
+            legend.setdefault(f"robot {r + 1}", line)
+        half = 0.5 * float(np.median(
+            shielded.column(f"qdd_max_0_{joint}") - shielded.column(f"qdd_min_0_{joint}")))
+        for side in ("qdd_min", "qdd_max"):
+            series = [shielded.column(f"{side}_{r}_{joint}") for r in range(n_robots)]
+            outer = np.min if side == "qdd_min" else np.max
+            for group in distinct_bounds(series, BOUND_MERGE_FRACTION * half):
+                shared = len(group) > 1
+                color = BOUND_COLOR if shared else ROBOT_COLORS[group[0] % len(ROBOT_COLORS)]
+                envelope = outer([series[r] for r in group], axis=0)
+                (line,) = ax.plot(t, envelope, color=color, ls="--", lw=1.0)
+                legend.setdefault(f"torque bounds, {_robots_text(group)}", line)
         ax.set_ylabel(f"$\\ddot q$ {joint} (m/s$^2$)")
         ax.set_title(joint)
-    handles, labels = axes[0].get_legend_handles_labels()
-    # ncol columns fill top-down: one column per robot, measured above bounds.
-    order = sorted(range(len(labels)), key=lambda k: (labels[k].split()[1], "bounds" in labels[k]))
-    axes[-1].legend(
-        [handles[k] for k in order], [labels[k] for k in order], loc="upper center",
-        bbox_to_anchor=(0.5, -0.2), ncol=n_robots, frameon=False,
-    )
+    axes[-1].legend(list(legend.values()), list(legend.keys()), loc="upper center",
+                    bbox_to_anchor=(0.5, -0.2), ncol=min(len(legend), 4), frameon=False)
     axes[-1].set_xlabel("t (s)")
     axes[-1].set_xlim(0, t[-1])
     fig.suptitle(
@@ -185,6 +241,9 @@ def plot_comparison(
     path: Path,
 ) -> Path:
     """Paired episodes per metric: bars of the means with 95 % CIs, one line per episode.
+
+    A mean covers the finite values only (e.g. the episodes that completed the task):
+    where some are missing, the arm's label says how many, ``n = k of N``.
 
     Args:
         metrics: (key, axis label) of each panel.
@@ -210,7 +269,11 @@ def plot_comparison(
             ax.text(0.5, 0.5, "n/a", transform=ax.transAxes, ha="center", va="center",
                     color="0.5")
             ax.set_yticks([])
-        ax.set_xticks([0, 1], ["unshielded", "shielded"])
+        names = ["unshielded", "shielded"]
+        if not (np.isfinite(a).all() and np.isfinite(b).all()):
+            names = [f"{name}\nn = {int(np.isfinite(v).sum())} of {len(v)}"
+                     for name, v in zip(names, (a, b), strict=True)]
+        ax.set_xticks([0, 1], names)
         ax.set_xlim(-0.6, 1.6)
         ax.set_title(label)
     for ax in list(axes.flat)[n:]:
