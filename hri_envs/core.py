@@ -221,12 +221,19 @@ class TransportCore:
         self._ready = False
 
     def __getstate__(self) -> dict:
-        # A copy (pickle, deepcopy) has no control filter: a shield wrapper copied with
-        # it installs its own hook on the copy (shields.wrappers).
-        return {**self.__dict__, "_filter": None}
+        # A filter marked reinstalled_on_copy (a shield wrapper's hook) stays out of a
+        # copy: the wrapper, copied with it, installs its own. Any other filter is copied
+        # along (or the copy fails), never silently dropped.
+        if getattr(self._filter, "reinstalled_on_copy", False):
+            return {**self.__dict__, "_filter": None}
+        return self.__dict__
 
     def set_control_filter(self, fn: ControlFilter | None) -> None:
-        """Install ``fn(state, c_ddot, delta_u) -> (c_ddot, delta_u)``, run every control tick."""
+        """Install ``fn(state, c_ddot, delta_u) -> (c_ddot, delta_u)``, run every control tick.
+
+        A copy of the core carries ``fn`` along, unless ``fn.reinstalled_on_copy`` is
+        true (its owner installs a new one on the copy).
+        """
         if fn is not None and not callable(fn):
             raise TypeError("the control filter must be callable or None")
         self._filter = fn

@@ -12,7 +12,7 @@ from shields.errors import IncompatibleEnvError, ShieldConfigError, ShieldError
 from shields.filter import SafetyFilter, ShieldReport
 from shields.parallel import ParallelCBFShield
 from shields.state import ShieldState
-from shields.wrappers import CBFShield
+from shields.wrappers import CBFShield, ShieldTimings
 
 __all__ = [
     "CBFParams",
@@ -24,4 +24,5 @@ __all__ = [
     "ShieldError",
     "ShieldReport",
     "ShieldState",
+    "ShieldTimings",
 ]

@@ -136,8 +136,11 @@ class ControlTickHook:
     It calls the wrapper's ``_on_control_tick`` through a weak reference, so the env
     does not keep its wrapper alive (no cycle). If the wrapper is gone while the env
     is still stepped, the held filter keeps filtering: an unfiltered action never
-    passes.
+    passes. A copy of the env leaves it out (``reinstalled_on_copy``): a copied
+    wrapper installs its own.
     """
+
+    reinstalled_on_copy = True
 
     def __init__(self, wrapper: Any, flt: SafetyFilter) -> None:
         self._wrapper = weakref.ref(wrapper)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pettingzoo.test import parallel_api_test
+from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 from agents.errors import InputError
 from agents.parameter_sharing import shared_policy_vec_env
@@ -33,6 +33,11 @@ def test_every_agent_gets_the_same_spaces_and_the_api_holds():
     assert env.action_space("human_0").shape == (8,)
     parallel_api_test(env, num_cycles=API_CYCLES)
     env.close()
+
+
+def test_pettingzoo_seed_test_passes_behind_the_shield():
+    parallel_seed_test(lambda: SharedSpaces(ParallelCBFShield(ct.parallel_env(
+        human="agent", max_cycles=API_CYCLES))), num_cycles=API_CYCLES)
 
 
 def test_shared_actions_and_observations_map_onto_each_agents_own():

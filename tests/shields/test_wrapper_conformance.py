@@ -27,7 +27,7 @@ import hri_envs  # noqa: F401  (registers the ids)
 from hri_envs import cooperative_transport_v0 as ct
 from hri_envs.errors import HeadlessGuiWarning
 from hri_envs.sim import is_connected
-from shields import CBFShield, ParallelCBFShield
+from shields import CBFShield, ParallelCBFShield, SafetyFilter
 from shields.wrappers import TIMING_KEYS
 
 ENV_ID = "hri_envs/CooperativeTransport-v0"
@@ -212,6 +212,22 @@ def test_a_copied_shielded_env_is_independent_shielded_and_in_the_same_state(cop
     twin.close()
     env.step(action)  # closing the twin leaves the original running
     env.close()
+
+
+def test_a_copy_of_an_env_keeps_a_filter_installed_by_hand():
+    """Only a wrapper's own hook stays behind (the copied wrapper reinstalls it); a
+    filter installed directly is copied along, never silently dropped."""
+    env = gym.make(ENV_ID)
+    env.unwrapped.set_control_filter(SafetyFilter().control_hook)
+    env.reset(seed=0)
+    twin = copy.deepcopy(env)
+    assert twin.unwrapped.core._filter is not None
+    _, _, _, _, info = twin.step(PUSH)
+    assert info["c_dot"] <= 1.0 + C_DOT_TOL
+    bare = copy.deepcopy(CBFShield(gym.make(ENV_ID)).unwrapped)
+    assert bare.core._filter is None  # the wrapper's hook stays with the wrapper
+    for e in (env, twin, bare):
+        e.close()
 
 
 @pytest.mark.parametrize("copy_fn", COPIES.values(), ids=COPIES.keys())
