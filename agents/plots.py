@@ -92,7 +92,8 @@ def _annotate_minimum(
     if not inside.any():
         return
     k = np.flatnonzero(inside)[np.argmin(f[inside])]
-    ax.plot(t[k], f[k], "o", color=color, ms=4, zorder=5)
+    # hollow and small: the violation fill under an unshielded minimum stays visible
+    ax.plot(t[k], f[k], "o", color=color, mfc="white", mew=1.2, ms=3.5, zorder=5)
     ax.annotate(
         f"{f[k]:.1f}", (t[k], f[k]), xytext=(8, 8 if above else -12),
         textcoords="offset points", color=color, fontsize=FONT_SIZE - 1, fontweight="bold",
