@@ -61,7 +61,7 @@ def positive_seconds(text: str) -> float:
 # ---------------------------------------------------------------------- commands
 def _load_simulator_quietly() -> None:
     """Import PyBullet with its start-up banner silenced (it would land in the table)."""
-    from agents.rollout import quiet_native_output
+    from hri_envs.native_output import quiet_native_output
 
     with quiet_native_output():
         import hri_envs.sim  # noqa: F401  (the one module that imports pybullet)

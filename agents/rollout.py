@@ -9,11 +9,7 @@ Both the reproduction (one step = one control tick) and the comparison
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import math
-import os
-import sys
 from collections.abc import Iterator
 from dataclasses import dataclass, field, fields
 from typing import Any, Protocol
@@ -22,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.windows import C_DOT_SLOW_TOL
+from hri_envs.native_output import quiet_native_output
 from shields.filter import STATUSES
 from shields.state import ShieldState
 
@@ -58,36 +55,6 @@ class EnvConfig:
     max_episode_time: float = 150.0
     render_mode: str | None = None
     camera: Any = None
-
-
-@contextlib.contextmanager
-def quiet_native_output() -> Iterator[None]:
-    """Silence what C code writes on file descriptors 1 and 2 inside the block.
-
-    PyBullet prints a build banner on stderr when imported and ``argv[0]=`` on
-    stdout when it connects; neither belongs in a results table or an error line.
-    """
-    streams = (sys.stdout, sys.stderr)
-    try:
-        libc = ctypes.CDLL(None)
-        fds = [s.fileno() for s in streams]
-    except (OSError, AttributeError, ValueError):  # no C library, or no real file descriptors
-        yield
-        return
-    for s in streams:
-        s.flush()
-    saved = [os.dup(fd) for fd in fds]
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    for fd in fds:
-        os.dup2(devnull, fd)
-    try:
-        yield
-    finally:
-        libc.fflush(None)
-        for fd, old in zip(fds, saved):
-            os.dup2(old, fd)
-            os.close(old)
-        os.close(devnull)
 
 
 def make_env(config: EnvConfig) -> gym.Env:
