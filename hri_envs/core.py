@@ -229,6 +229,7 @@ class TransportCore:
     # ------------------------------------------------------------------ lifecycle
     def reset(self, rng: np.random.Generator) -> TickRecord:
         """Put robots at PS1, the human at its start, c = 0, c_dot = 1 (nominal speed)."""
+        self.sim.reopen()  # after close(): a new client (gymnasium's and SB3's checkers do this)
         self.sim.reset_robots(self.q0, np.zeros_like(self.q0))
         self.t = 0.0
         self.c, self.c_dot = 0.0, 1.0
@@ -254,8 +255,20 @@ class TransportCore:
         self.sim.close()
         self._ready = False
 
+    def __getstate__(self) -> dict:
+        # A filter marked reinstalled_on_copy (a shield wrapper's hook) stays out of a
+        # copy: the wrapper, copied with it, installs its own. Any other filter is copied
+        # along (or the copy fails), never silently dropped.
+        if getattr(self._filter, "reinstalled_on_copy", False):
+            return {**self.__dict__, "_filter": None}
+        return self.__dict__
+
     def set_control_filter(self, fn: ControlFilter | None) -> None:
-        """Install ``fn(state, c_ddot, delta_u) -> (c_ddot, delta_u)``, run every control tick."""
+        """Install ``fn(state, c_ddot, delta_u) -> (c_ddot, delta_u)``, run every control tick.
+
+        A copy of the core carries ``fn`` along, unless ``fn.reinstalled_on_copy`` is
+        true (its owner installs a new one on the copy).
+        """
         if fn is not None and not callable(fn):
             raise TypeError("the control filter must be callable or None")
         self._filter = fn

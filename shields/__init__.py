@@ -12,7 +12,7 @@ from shields.filter import SafetyFilter, ShieldReport
 from shields.parallel import ParallelCBFShield
 from shields.params import CBFParams, ClearanceParams, StopParams
 from shields.state import ControlCommand, ShieldState
-from shields.wrappers import CBFShield
+from shields.wrappers import CBFShield, ShieldTimings
 
 __all__ = [
     "CBFParams",
@@ -27,4 +27,5 @@ __all__ = [
     "ShieldError",
     "ShieldReport",
     "ShieldState",
+    "ShieldTimings",
 ]
