@@ -22,8 +22,9 @@ import numpy as np
 import qpsolvers
 import scipy.linalg
 
-from shields.cbf import CBFParams, build_hard_rows, identity_basis, null_space_basis, safety_row
-from shields.filter import SafetyFilter, evaluate_state_field
+from shields.barriers import field_rate, field_rows
+from shields.cbf import CBFParams, build_hard_rows, identity_basis, null_space_basis
+from shields.filter import SafetyFilter, evaluate_fields
 from shields.qp import QpsolversSolve, build_qp
 from shields.state import ShieldState
 
@@ -66,7 +67,7 @@ def with_field_min(state: ShieldState, offset: float) -> ShieldState:
     """Place F_min just below the state's field so the safety row matters."""
     from dataclasses import replace
 
-    return replace(state, field_min=evaluate_state_field(state).value - offset)
+    return replace(state, field_min=evaluate_fields(state).total.value - offset)
 
 
 def stats_us(samples: list[float]) -> str:
@@ -82,14 +83,14 @@ def bench_filter(states: list[ShieldState], rng: np.random.Generator) -> list:
         delta_u = rng.uniform(-1, 1, (N, J)) * DU_MAX
         results.append(shield.filter(state, c_ddot, delta_u))
         t = time.perf_counter()
-        evaluate_state_field(state)
+        evaluate_fields(state)
         field_t.append(time.perf_counter() - t)
     total = [r.report.filter_time_s for r in results]
     solve = [r.report.solve_time_s for r in results]
-    print(f"\n1. SafetyFilter.filter, {len(states)} states (piqp)          median       p99 [us]")
+    print(f"\n1. SafetyFilter.filter, {len(states)} states (daqp)          median       p99 [us]")
     print(f"   whole call                                     {stats_us(total)}")
-    print(f"   field evaluation (eq. 16-25)                   {stats_us(field_t)}")
-    print(f"   QP solve (qpsolvers + piqp)                    {stats_us(solve)}")
+    print(f"   the three field evaluations (eq. 16-25)        {stats_us(field_t)}")
+    print(f"   QP solves (qpsolvers + daqp, then fallbacks)   {stats_us(solve)}")
     rest = [t - f - s for t, f, s in zip(total, field_t, solve, strict=True)]
     print(f"   rows, QP build, checks, report                 {stats_us(rest)}")
     print(f"   statuses: {dict(shield.counts)}")
@@ -121,29 +122,29 @@ def bench_unreduced(states: list[ShieldState], rng: np.random.Generator) -> None
     worst = 0.0
     for state in states:
         c_ddot, delta_u = float(rng.uniform(-5, 5)), rng.uniform(-1, 1, (N, J)) * DU_MAX
-        fe = evaluate_state_field(state)
+        fs = evaluate_fields(state)
+        rates = [field_rate(state, f) for f in (fs.total, fs.frozen, fs.lower)]
         actions = {}
         for form in ("reduced", "unreduced"):
             t = time.perf_counter()
             reduced = form == "reduced"
             basis = null_space_basis(state.task_jacobian) if reduced else identity_basis(N, J)
             rows = build_hard_rows(state, params, basis)
-            row = safety_row(state, fe.value, fe.W0, fe.W1, fe.w, basis, params)
+            barriers = field_rows(state, *rates, basis, params)
             eq = None if reduced else scipy.linalg.block_diag(*state.task_jacobian)
-            qp = build_qp(rows, row, basis, c_ddot, delta_u, params, equality=eq)
+            qp = build_qp(rows, barriers, basis, c_ddot, delta_u, params, equality=eq)
             z = solve(qp)
             times[form].append(time.perf_counter() - t)
             if z is None:
                 break
-            n_x = qp.n_vars - 1
-            du = np.einsum("njk,nk->nj", basis, z[1:n_x].reshape(N, -1))
+            du = np.einsum("njk,nk->nj", basis, z[1:].reshape(N, -1))
             actions[form] = np.concatenate(([z[0]], du.ravel()))
         if len(actions) == 2:
             worst = max(worst, float(np.max(np.abs(actions["reduced"] - actions["unreduced"]))))
     print(f"\n3. reduced vs unreduced (paper) QP, piqp, {len(states)} states   median       p99"
           " [us] (build + solve)")
-    print(f"   reduced:   8 unknowns, null-space basis          {stats_us(times['reduced'])}")
-    print(f"   unreduced: 26 unknowns, 18 rows J delta_u = 0     {stats_us(times['unreduced'])}")
+    print(f"   reduced:   7 unknowns, null-space basis          {stats_us(times['reduced'])}")
+    print(f"   unreduced: 25 unknowns, 18 rows J delta_u = 0     {stats_us(times['unreduced'])}")
     print(f"   max |action difference| = {worst:.1e}")
 
 

@@ -39,11 +39,11 @@ from shield_scenarios import SCENARIOS, make_policy  # noqa: E402
 from shields.cbf import CBFParams  # noqa: E402
 from shields.field import evaluate_field  # noqa: E402
 from shields.filter import SafetyFilter  # noqa: E402
-from shields.qp import SOLVER_OPTIONS, hard_residual  # noqa: E402
+from shields.qp import SOLVER_OPTIONS, residual  # noqa: E402
 from shields.wrappers import CBFShield  # noqa: E402
 
 SOLVERS = ("piqp", "daqp", "osqp", "proxqp", "clarabel")
-REFERENCE_SOLVER = "piqp"
+REFERENCE_SOLVER = "daqp"
 
 
 class LoggingShield(CBFShield):
@@ -100,9 +100,9 @@ def bench_tick(log, assembly, tick_shield, tick_bare) -> None:
         solve.append(result.report.solve_time_s)
         statuses[result.report.status] = statuses.get(result.report.status, 0) + 1
     med_assembly, med_total = np.median(assembly), np.median(total)
-    print(f"\n1. one shield tick on {len(log)} logged env states (piqp)     median        p99 [us]")
+    print(f"\n1. one shield tick on {len(log)} logged env states (daqp)     median        p99 [us]")
     print(f"   state assembly env.unwrapped.shield_state()     {us(assembly)}")
-    print(f"   QP solve (fast path or qpsolvers + piqp)        {us(solve)}")
+    print(f"   QP solve (fast path or qpsolvers + daqp)        {us(solve)}")
     rest = np.asarray(total) - np.asarray(solve)
     print(f"   rows, QP build, checks, report                  {us(rest)}")
     print(f"   whole SafetyFilter.filter call                  {us(total)}")
@@ -123,7 +123,6 @@ def bench_solvers(log) -> None:
     qps = []
     for *_, qp in log:
         z0 = -qp.q / np.diag(qp.P)
-        z0[-1] = 0.0
         if not np.all(qp.G @ z0 <= qp.h):
             qps.append(qp)
     names = [s for s in SOLVERS if s in qpsolvers.available_solvers]
@@ -147,14 +146,14 @@ def bench_solvers(log) -> None:
         fails = sum(z is None for z in zs)
         diff = max((float(np.max(np.abs(z - r))) for z, r in zip(zs, ref, strict=True)
                     if z is not None and r is not None), default=float("nan"))
-        resid = max((hard_residual(qp, z) for qp, z in zip(qps, zs, strict=True)
+        resid = max((residual(qp, z) for qp, z in zip(qps, zs, strict=True)
                      if z is not None), default=float("nan"))
         print(f"   {name:<10} {us(times)}   {fails:6d}   {diff:16.1e}   {resid:17.1e}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="charges_load", choices=sorted(SCENARIOS))
+    parser.add_argument("--scenario", default="charges_load_cell", choices=sorted(SCENARIOS))
     parser.add_argument("--policy", default="adversarial")
     parser.add_argument("--duration", type=float, default=14.0, help="simulated seconds")
     args = parser.parse_args()
