@@ -122,8 +122,7 @@ def bench_tick(log, assembly, tick_shield, tick_bare) -> None:
 def bench_solvers(log) -> None:
     qps = []
     for *_, qp in log:
-        z0 = -qp.q / np.diag(qp.P)
-        if not np.all(qp.G @ z0 <= qp.h):
+        if not qp.holds(qp.unconstrained()):
             qps.append(qp)
     names = [s for s in SOLVERS if s in qpsolvers.available_solvers]
     results = {}

@@ -30,13 +30,13 @@ from shields.clearance import Clearances, clearances
 from shields.errors import ShieldConfigError
 from shields.params import CBFParams
 from shields.qp import (
-    QpsolversSolve,
     ShieldQP,
     SolveFn,
     active_rows,
     build_qp,
     cost_matrix,
     residual,
+    solve_function,
 )
 from shields.state import ControlCommand, ShieldState
 from shields.supervisor import Checks, Supervisor
@@ -198,7 +198,7 @@ class SafetyFilter:
         self.params = params if params is not None else CBFParams()
         if solve is None:
             self._solvers: list[tuple[str, SolveFn]] = [
-                (name, QpsolversSolve(name)) for name in self.params.solvers]
+                (name, solve_function(name)) for name in self.params.solvers]
         elif callable(solve):
             self._solvers = [("injected", solve)]
         else:

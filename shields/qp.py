@@ -6,9 +6,9 @@ Decision ``x = [c_ddot, w]``: the time-scaling input and the null-space coordina
     delta2/2 (c_ddot - c_ddot_n)^2 + delta1/2 |w - B^T delta_u_n|^2
 
 (equal to (30) up to a constant, B having orthonormal columns), where (c_ddot_n,
-delta_u_n) is the policy's action. Constraints ``G x <= h``: the hard rows of
-:mod:`shields.cbf` (upper sides, then lower sides), then every safety barrier of
-:mod:`shields.barriers` as a hard row too. There is no slack: when the barriers cannot
+delta_u_n) is the policy's action. Constraints ``lower <= C x <= upper``: the hard rows of
+:mod:`shields.cbf`, then every safety barrier of :mod:`shields.barriers` as a hard row
+too (lower side only). There is no slack: when the barriers cannot
 all be met, the filter applies the protective stop instead of a relaxed point
 (shields.supervisor), so the QP only has to say feasible or not.
 
@@ -19,6 +19,7 @@ the action, and a violated one makes the QP infeasible (:attr:`ShieldQP.blocked`
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -55,11 +56,16 @@ SOLVER_OPTIONS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
 
 @dataclass(frozen=True)
 class ShieldQP:
-    """``min 1/2 x'Px + q'x  s.t.  G x <= h  (and A x = b)``, ready for qpsolvers.
+    """``min 1/2 x'Px + q'x  s.t.  lower <= C x <= upper  (and A x = b)``.
+
+    The compact two-sided form is what daqp takes; ``G x <= h`` (every finite side as
+    one row, upper sides first) is built on demand for qpsolvers.
 
     Attributes:
-        P, q, G, h, A, b: the QP data (A, b only for the unreduced benchmark form).
-        row_names: one name per row of G.
+        P, q: the objective; P is diagonal (``p_diag``).
+        C, lower, upper: unit-norm rows: the hard rows, then the barrier rows (their
+            upper side +inf); ``lower_names`` / ``upper_names`` name each side.
+        A, b: equality rows (only the unreduced benchmark form).
         rows: the hard rows; barriers: the safety rows (for diagnostics).
         blocked: names of input-independent barrier rows that are violated: the QP
             is infeasible, whatever a solver says.
@@ -67,9 +73,11 @@ class ShieldQP:
 
     P: np.ndarray
     q: np.ndarray
-    G: np.ndarray
-    h: np.ndarray
-    row_names: np.ndarray
+    C: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    lower_names: np.ndarray
+    upper_names: np.ndarray
     rows: HardRows
     barriers: tuple[BarrierRow, ...]
     blocked: tuple[str, ...] = ()
@@ -79,6 +87,41 @@ class ShieldQP:
     @property
     def n_vars(self) -> int:
         return int(self.q.shape[0])
+
+    @functools.cached_property
+    def p_diag(self) -> np.ndarray:
+        return np.diag(self.P).copy()
+
+    @functools.cached_property
+    def _one_sided(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        up, lo = np.isfinite(self.upper), np.isfinite(self.lower)
+        G = np.vstack((self.C[up], -self.C[lo]))
+        h = np.concatenate((self.upper[up], -self.lower[lo]))
+        names = np.concatenate((self.upper_names[up], self.lower_names[lo]))
+        return G, h, names
+
+    @property
+    def G(self) -> np.ndarray:
+        """``G x <= h`` rows: the finite upper sides, then the negated finite lower sides."""
+        return self._one_sided[0]
+
+    @property
+    def h(self) -> np.ndarray:
+        return self._one_sided[1]
+
+    @property
+    def row_names(self) -> np.ndarray:
+        """One name per row of G."""
+        return self._one_sided[2]
+
+    def unconstrained(self) -> np.ndarray:
+        """The objective's minimiser, -q / diag(P) (P is diagonal)."""
+        return -self.q / self.p_diag
+
+    def holds(self, x: np.ndarray) -> bool:
+        """Whether x meets every row (no tolerance)."""
+        cx = self.C @ x
+        return bool(np.all(cx <= self.upper) and np.all(cx >= self.lower))
 
     def problem(self):
         """This QP as a :class:`qpsolvers.Problem` (e.g. to replay it on another solver)."""
@@ -105,8 +148,8 @@ class QpsolversSolve:
         # P is diagonal and positive: the unconstrained minimiser is -q / diag(P). When
         # it meets every row it IS the solution, exactly: the common case far from the
         # human and the limits, where the shield must change nothing.
-        x0 = -qp.q / np.diag(qp.P)
-        if qp.A is None and np.all(qp.G @ x0 <= qp.h):
+        x0 = qp.unconstrained()
+        if qp.A is None and qp.holds(x0):
             return x0
         opts = {**SOLVER_OPTIONS.get(self.solver, {}), **self.options}
         with warnings.catch_warnings():
@@ -114,6 +157,44 @@ class QpsolversSolve:
             warnings.simplefilter("ignore")
             solution = qpsolvers.solve_problem(qp.problem(), solver=self.solver, **opts)
         return solution.x if solution.found else None
+
+
+#: daqp's stand-in for an absent bound.
+DAQP_INF = 1e30
+
+
+@dataclass(frozen=True)
+class DaqpSolve:
+    """:data:`SolveFn` through daqp's own API (no qpsolvers layer), the default backend.
+
+    The hard rows go in two-sided (``lower <= A x <= upper``, half the rows of G) and
+    the barrier rows one-sided; the unconstrained minimiser is returned as is when it
+    meets every row, as in :class:`QpsolversSolve`. Forms with equality rows (the
+    unreduced benchmark QP) go through qpsolvers.
+    """
+
+    primal_tol: float = SOLVER_TOL
+
+    def __call__(self, qp: ShieldQP) -> np.ndarray | None:
+        if qp.A is not None:
+            return QpsolversSolve("daqp")(qp)
+        x0 = qp.unconstrained()
+        if qp.holds(x0):
+            return x0
+        import daqp
+
+        upper = np.minimum(qp.upper, DAQP_INF)
+        lower = np.maximum(qp.lower, -DAQP_INF)
+        sense = np.zeros(upper.shape, dtype=np.int32)
+        # daqp takes writeable buffers only; P is shared read-only across ticks
+        x, _, exitflag, _ = daqp.solve(np.array(qp.P), qp.q, qp.C, upper, lower, sense,
+                                      primal_tol=self.primal_tol)
+        return np.asarray(x, dtype=float) if exitflag == 1 else None
+
+
+def solve_function(name: str) -> SolveFn:
+    """The solve function for a backend name: daqp's own API, qpsolvers for the rest."""
+    return DaqpSolve() if name == "daqp" else QpsolversSolve(name)
 
 
 def cost_matrix(n_x: int, params: CBFParams) -> np.ndarray:
@@ -153,27 +234,31 @@ def build_qp(
             kept.append((row, norm))
         elif row.offset < row.bound:  # no input can raise the rate to the bound
             blocked.append(row.name)
-    G = np.empty((2 * m + len(kept), n_x))
-    h = np.empty(2 * m + len(kept))
-    G[:m], G[m:2 * m] = rows.A, -rows.A
-    h[:m], h[m:2 * m] = rows.upper, -rows.lower
-    for k, (row, norm) in enumerate(kept):
-        # coeff . x + offset >= bound  <=>  -(coeff / norm) . x <= (offset - bound) / norm
-        G[2 * m + k] = -row.coeff / norm
-        h[2 * m + k] = (row.offset - row.bound) / norm
+    k = len(kept)
+    C = np.empty((m + k, n_x))
+    lower = np.empty(m + k)
+    upper = np.full(m + k, np.inf)
+    C[:m], lower[:m], upper[:m] = rows.A, rows.lower, rows.upper
+    for i, (row, norm) in enumerate(kept):
+        # coeff . x + offset >= bound  <=>  (coeff / norm) . x >= (bound - offset) / norm
+        C[m + i] = row.coeff / norm
+        lower[m + i] = (row.bound - row.offset) / norm
     # Every row is unit-norm and |x| stays far below ROW_BOUND_CAP inside the action box,
     # so a larger bound is redundant; capping it keeps interior-point solvers well scaled.
-    np.minimum(h, ROW_BOUND_CAP, out=h)
-    names = np.concatenate((rows.upper_names, rows.lower_names,
-                            np.array([r.name for r, _ in kept], dtype=object)))
+    np.clip(lower, -ROW_BOUND_CAP, ROW_BOUND_CAP, out=lower)
+    np.minimum(upper[:m], ROW_BOUND_CAP, out=upper[:m])
+    names = np.array([r.name for r, _ in kept], dtype=object)
+    lower_names = np.concatenate((rows.lower_names, names))
+    upper_names = np.concatenate((rows.upper_names, names))
 
     A = b = None
     if equality is not None:
         A = np.zeros((equality.shape[0], n_x))
         A[:, 1:] = equality
         b = np.zeros(equality.shape[0])
-    return ShieldQP(P=P, q=q, G=G, h=h, row_names=names, rows=rows,
-                    barriers=tuple(barriers), blocked=tuple(blocked), A=A, b=b)
+    return ShieldQP(P=P, q=q, C=C, lower=lower, upper=upper, lower_names=lower_names,
+                    upper_names=upper_names, rows=rows, barriers=tuple(barriers),
+                    blocked=tuple(blocked), A=A, b=b)
 
 
 def residual(qp: ShieldQP, x: object) -> float:
@@ -188,13 +273,15 @@ def residual(qp: ShieldQP, x: object) -> float:
         return math.inf
     if x.shape != (qp.n_vars,) or not np.all(np.isfinite(x)):
         return math.inf
-    worst = float(np.max(qp.G @ x - qp.h, initial=0.0))
+    cx = qp.C @ x
+    worst = float(max(np.max(cx - qp.upper, initial=0.0), np.max(qp.lower - cx, initial=0.0)))
     if qp.A is not None:
         worst = max(worst, float(np.max(np.abs(qp.A @ x - qp.b), initial=0.0)))
     return worst
 
 
 def active_rows(qp: ShieldQP, x: np.ndarray, tol: float) -> tuple[str, ...]:
-    """Names of the rows of G within tol of their bound at x."""
-    gap = qp.h - qp.G @ x
-    return tuple(qp.row_names[gap <= tol])
+    """Names of the sides of rows within tol of their bound at x (upper sides first)."""
+    cx = qp.C @ x
+    return tuple(qp.upper_names[qp.upper - cx <= tol]) + tuple(
+        qp.lower_names[cx - qp.lower <= tol])

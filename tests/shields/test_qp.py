@@ -12,10 +12,26 @@ from shield_cases import J, N, random_field, random_state
 
 from shields.barriers import BarrierRow, field_rate, field_rows
 from shields.cbf import CBFParams, build_hard_rows, identity_basis, null_space_basis
-from shields.qp import AUTHORITY_FLOOR, QpsolversSolve, build_qp, residual
+from shields.qp import AUTHORITY_FLOOR, DaqpSolve, QpsolversSolve, build_qp, residual
 
 SOLVERS = [s for s in ("piqp", "daqp", "osqp", "proxqp", "clarabel")
            if s in qpsolvers.available_solvers]
+
+
+def test_daqp_direct_equals_daqp_through_qpsolvers() -> None:
+    """The default backend (daqp's own API, two-sided rows) gives qpsolvers' daqp point."""
+    rng = np.random.default_rng(21)
+    direct, layered = DaqpSolve(), QpsolversSolve("daqp")
+    solved = 0
+    for i in range(30):
+        _, _, qp = make_qp(rng, near_limits=i % 2 == 1, field_value=float(rng.uniform(33, 40)))
+        a, b = direct(qp), layered(qp)
+        assert (a is None) == (b is None)
+        if a is not None:
+            solved += 1
+            assert residual(qp, a) <= 1e-8
+            assert np.allclose(a, b, atol=1e-9)
+    assert solved >= 10
 
 
 def make_qp(rng: np.random.Generator, *, reduced: bool = True, field_value: float = 33.5,
@@ -37,9 +53,15 @@ def test_qp_shape_and_names() -> None:
     _, _, qp = make_qp(np.random.default_rng(0))
     m = qp.rows.n_rows
     assert qp.n_vars == 1 + N * (J - 6)
+    assert qp.C.shape == (m + 3, qp.n_vars) and qp.lower.shape == qp.upper.shape == (m + 3,)
+    assert list(qp.lower_names[m:]) == ["field", "robot_share", "lower_bound"]
+    assert np.all(np.isinf(qp.upper[m:])) and np.all(np.isfinite(qp.lower))
+    assert np.allclose(np.linalg.norm(qp.C, axis=1), 1.0)
+    # the one-sided form for qpsolvers: every finite side once
     assert qp.G.shape == (2 * m + 3, qp.n_vars) and qp.h.shape == (2 * m + 3,)
-    assert list(qp.row_names[2 * m:]) == ["field", "robot_share", "lower_bound"]
-    assert np.allclose(np.linalg.norm(qp.G, axis=1), 1.0)
+    x = np.random.default_rng(1).normal(size=qp.n_vars)
+    assert np.max(qp.G @ x - qp.h) == pytest.approx(residual(qp, x) if residual(qp, x) > 0
+                                                    else np.max(qp.G @ x - qp.h))
     assert np.all(np.linalg.eigvalsh(qp.P) > 0.0)
 
 
@@ -124,9 +146,9 @@ def test_input_independent_rows_are_decided_not_dropped() -> None:
     zero = np.zeros(N * J).reshape(N, J)
     qp_met = build_qp(rows, [met], basis, 0.0, zero, params)
     qp_unmet = build_qp(rows, [unmet], basis, 0.0, zero, params)
-    assert qp_met.blocked == () and "robot_share" not in qp_met.row_names
+    assert qp_met.blocked == () and "robot_share" not in qp_met.lower_names
     assert qp_unmet.blocked == ("robot_share",)
     # the same row with authority is kept as a normalised row
     strong = BarrierRow("robot_share", np.eye(n_x)[0], offset=0.0, bound=0.5, value=-1.0)
     qp_strong = build_qp(rows, [strong], basis, 0.0, zero, params)
-    assert qp_strong.row_names[-1] == "robot_share" and qp_strong.blocked == ()
+    assert qp_strong.lower_names[-1] == "robot_share" and qp_strong.blocked == ()

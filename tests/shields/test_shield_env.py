@@ -29,7 +29,7 @@ from shield_scenarios import (
 from agents.policies import PaperController
 from hri_envs.core import SafetySpec
 from shields.cbf import CBFParams
-from shields.qp import QpsolversSolve, ShieldQP
+from shields.qp import DaqpSolve, ShieldQP
 
 FIELD_MIN = SafetySpec().field_min     # the env's default F-bar_min (68)
 #: Item 4: the measured minimum of F - F_min stays above -0.5 % of F_min.
@@ -115,7 +115,7 @@ class InjectedSolver:
 
     def __init__(self) -> None:
         self.mode: str | None = None
-        self._solve = QpsolversSolve("daqp")
+        self._solve = DaqpSolve()
 
     def __call__(self, qp: ShieldQP):
         if self.mode is None:
@@ -128,9 +128,10 @@ class InjectedSolver:
             return np.full(qp.n_vars, np.nan)
         # "infeasible": the true solution pushed across its closest row (unit norm).
         x = np.array(self._solve(qp), dtype=float)
-        gap = qp.h - qp.G @ x
+        G, h = qp.G, qp.h
+        gap = h - G @ x
         k = int(np.argmin(gap))
-        return x + (gap[k] + INFEASIBLE_BY) * qp.G[k] / float(qp.G[k] @ qp.G[k])
+        return x + (gap[k] + INFEASIBLE_BY) * G[k] / float(G[k] @ G[k])
 
 
 @pytest.fixture(scope="module")
