@@ -11,6 +11,20 @@ so that the joint acceleration the controller asks for is the one the
 simulated robots get (checked, not assumed). Viscous friction ``F qd`` is
 applied explicitly as a joint torque, so ``h = C qd + F qd + g`` is exactly
 what the simulated plant feels.
+
+Fidelity (``fidelity=``): ``"paper"`` (the default, and what ``hri reproduce`` runs)
+steps that loop at ``physics_hz``. ``"ideal"`` is the ideal-actuator mode for training:
+once per control period PyBullet supplies M(q) and h(q, qd), the computed torque
+M qdd_ref + h is clipped to the limits exactly as above, the acceleration those torques
+give, qdd = M^-1 (tau - h), is held over the period and integrated exactly
+(q += qd T + qdd T^2 / 2, qd += qdd T), and PyBullet still measures every distance.
+
+Cost: a PyBullet call through ``BulletClient`` costs a Python attribute lookup and a
+wrapper call besides the call itself, and the inner loop makes ten calls per physics
+step, so the hot paths call the ``pybullet`` functions with the client id directly.
+The joint state is read once per physics state and cached (the control tick's first
+read is the inner loop's last), and M(q), h(q, qd) are kept for the current state, so
+the shield's dynamics terms cost no further call.
 """
 
 from __future__ import annotations
@@ -37,6 +51,8 @@ LOAD_HALF_EXTENTS = (0.45, 0.45, 0.04)
 HUMAN_RGBA = (0.95, 0.55, 0.2, 1.0)
 # Where bodies wait when not in the scene (below the floor, far from every query).
 HIDDEN_POSITION = (0.0, 0.0, -50.0)
+# "paper": computed torque at physics_hz; "ideal": ideal actuators (module docstring).
+FIDELITIES = ("paper", "ideal")
 
 
 @dataclass(frozen=True)
@@ -90,6 +106,8 @@ class BulletWorld:
             points; empty for a cell without a human body.
         stations: name -> (x, y) markers drawn on the floor.
         n_loads: number of load bodies (kinematic, posed by the caller).
+        fidelity: ``"paper"`` (computed torque at ``physics_hz``) or ``"ideal"``
+            (ideal actuators, for training); see the module docstring.
     """
 
     def __init__(
@@ -103,7 +121,11 @@ class BulletWorld:
         human_capsules: Sequence[Capsule] = (),
         stations: dict[str, tuple[float, float]] | None = None,
         n_loads: int = 1,
+        fidelity: str = "paper",
     ) -> None:
+        if fidelity not in FIDELITIES:
+            raise ConfigurationError(f"fidelity must be one of {FIDELITIES}, got {fidelity!r}")
+        self.fidelity = fidelity
         if n_robots < 1:
             raise ConfigurationError(f"n_robots must be >= 1, got {n_robots}")
         if not np.isfinite(physics_hz) or physics_hz <= 0:
@@ -121,6 +143,9 @@ class BulletWorld:
             )
         self._bc = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
         self._closed = False
+        self._cid = self._bc._client  # for direct pybullet calls (module docstring)
+        self._state: tuple[np.ndarray, np.ndarray] | None = None  # (q, qd) of this state
+        self._dynamics: dict[str, np.ndarray] = {}  # M, h at that state
         bc = self._bc
         bc.setGravity(0.0, 0.0, -9.81)
         bc.setTimeStep(self.dt)
@@ -209,6 +234,8 @@ class BulletWorld:
     def reset_robots(self, q: np.ndarray, qd: np.ndarray) -> None:
         """Set joint positions and velocities of every robot, (N, 8) each."""
         q, qd = self._check_joint_array(q, "q"), self._check_joint_array(qd, "qd")
+        self._state = None
+        self._dynamics = {}
         for body, qi, qdi in zip(self.robots, q, qd, strict=True):
             for j, qj, qdj in zip(self.joint_indices, qi, qdi, strict=True):
                 self._bc.resetJointState(body, j, qj, qdj)
@@ -219,61 +246,120 @@ class BulletWorld:
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Measured joint positions and velocities, (N, 8) each."""
+        if self._state is None:
+            self._state = self._read_state()
+        q, qd = self._state
+        return q.copy(), qd.copy()
+
+    def _read_state(self) -> tuple[np.ndarray, np.ndarray]:
+        get, idx, cid = pybullet.getJointStates, self.joint_indices, self._cid
         q = np.empty((self.n_robots, 8))
         qd = np.empty((self.n_robots, 8))
         for i, body in enumerate(self.robots):
-            states = self._bc.getJointStates(body, self.joint_indices)
+            states = get(body, idx, physicsClientId=cid)
             q[i] = [s[0] for s in states]
             qd[i] = [s[1] for s in states]
         return q, qd
 
+    def _at_state(self, q: np.ndarray, qd: np.ndarray | None = None) -> bool:
+        """Whether q (and qd) are the cached current state, so its memo applies."""
+        if self._state is None:
+            return False
+        return np.array_equal(q, self._state[0]) and (
+            qd is None or np.array_equal(qd, self._state[1]))
+
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """M(q) per robot, (N, 8, 8)."""
         q = self._check_joint_array(q, "q")
-        return np.array(
-            [self._bc.calculateMassMatrix(b, qi.tolist()) for b, qi in zip(self.robots, q)]
-        )
+        if self._at_state(q) and "M" in self._dynamics:
+            return self._dynamics["M"].copy()
+        mass, cid = pybullet.calculateMassMatrix, self._cid
+        out = np.array([mass(b, qi.tolist(), physicsClientId=cid)
+                        for b, qi in zip(self.robots, q)])
+        if self._at_state(q):
+            self._dynamics["M"] = out.copy()
+        return out
 
     def bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """h(q, qd) = C qd + F qd + g per robot, (N, 8)."""
-        return self.inverse_dynamics(q, qd, np.zeros_like(qd))
+        q, qd = self._check_joint_array(q, "q"), self._check_joint_array(qd, "qd")
+        if self._at_state(q, qd) and "h" in self._dynamics:
+            return self._dynamics["h"].copy()
+        out = self._inverse_dynamics(q, qd, np.zeros_like(qd))
+        if self._at_state(q, qd):
+            self._dynamics["h"] = out.copy()
+        return out
 
     def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """Motor torques M qdd + C qd + F qd + g that give qdd, (N, 8)."""
         q = self._check_joint_array(q, "q")
         qd = self._check_joint_array(qd, "qd")
         qdd = self._check_joint_array(qdd, "qdd")
-        tau = np.array(
-            [
-                self._bc.calculateInverseDynamics(b, qi.tolist(), qdi.tolist(), qddi.tolist())
-                for b, qi, qdi, qddi in zip(self.robots, q, qd, qdd)
-            ]
-        )
+        return self._inverse_dynamics(q, qd, qdd)
+
+    def _inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        inv, cid = pybullet.calculateInverseDynamics, self._cid
+        tau = np.array([
+            inv(b, qi, qdi, qddi, physicsClientId=cid)
+            for b, qi, qdi, qddi in zip(self.robots, q.tolist(), qd.tolist(), qdd.tolist())
+        ])
         return tau + self.friction * qd
 
     def run_inner_loop(self, qdd_ref: np.ndarray, n_steps: int) -> InnerLoopReport:
-        """Track ``qdd_ref`` (N, 8) for ``n_steps`` physics steps with computed torque."""
+        """Track ``qdd_ref`` (N, 8) for ``n_steps`` physics steps with computed torque.
+
+        In the ideal-actuator mode the period is one exact step of n_steps * dt
+        (module docstring); ``saturated`` then counts each clipped joint n_steps times.
+        """
         qdd_ref = self._check_joint_array(qdd_ref, "qdd_ref")
         if n_steps < 1:
             raise ConfigurationError(f"n_steps must be >= 1, got {n_steps}")
+        if self.fidelity == "ideal":
+            return self._ideal_period(qdd_ref, n_steps)
         saturated = np.zeros((self.n_robots, 8), dtype=int)
-        _, qd_start = self.joint_state()
+        q, qd = self.joint_state()
+        qd_start = qd
+        tau_max, tau_min, friction = self.tau_max, -self.tau_max, self.friction
+        motor, step, cid = pybullet.setJointMotorControlArray, pybullet.stepSimulation, self._cid
+        torque_mode, idx = pybullet.TORQUE_CONTROL, self.joint_indices
         tau = np.zeros((self.n_robots, 8))
-        for _ in range(n_steps):
-            q, qd = self.joint_state()
-            tau = self.inverse_dynamics(q, qd, qdd_ref)
-            clipped = np.clip(tau, -self.tau_max, self.tau_max)
+        for k in range(n_steps):
+            if k:
+                q, qd = self._read_state()
+            tau = self._inverse_dynamics(q, qd, qdd_ref)
+            clipped = np.clip(tau, tau_min, tau_max)
             saturated += np.abs(clipped - tau) > 0.0
             tau = clipped
-            applied = tau - self.friction * qd
-            for body, tau_i in zip(self.robots, applied):
-                self._bc.setJointMotorControlArray(
-                    body, self.joint_indices, pybullet.TORQUE_CONTROL, forces=tau_i.tolist()
-                )
-            self._bc.stepSimulation()
-        _, qd_end = self.joint_state()
-        qdd_measured = (qd_end - qd_start) / (n_steps * self.dt)
+            applied = tau - friction * qd
+            for body, tau_i in zip(self.robots, applied.tolist()):
+                motor(body, idx, torque_mode, forces=tau_i, physicsClientId=cid)
+            step(physicsClientId=cid)
+        self._dynamics = {}
+        self._state = self._read_state()
+        qdd_measured = (self._state[1] - qd_start) / (n_steps * self.dt)
         return InnerLoopReport(torques=tau, saturated=saturated, qdd_measured=qdd_measured)
+
+    def _ideal_period(self, qdd_ref: np.ndarray, n_steps: int) -> InnerLoopReport:
+        """One control period with ideal actuators: exact integration of the acceleration
+        that the clipped computed torque gives at the period's start."""
+        q, qd = self.joint_state()
+        mass, h = self.mass_matrix(q), self.bias(q, qd)
+        tau = np.einsum("nij,nj->ni", mass, qdd_ref) + h
+        clipped = np.clip(tau, -self.tau_max, self.tau_max)
+        hit = np.abs(clipped - tau) > 0.0
+        qdd = qdd_ref
+        if hit.any():
+            qdd = np.linalg.solve(mass, (clipped - h)[..., None])[..., 0]
+        period = n_steps * self.dt
+        q_new = q + qd * period + (0.5 * period * period) * qdd
+        qd_new = qd + qdd * period
+        reset, idx, cid = pybullet.resetJointStatesMultiDof, self.joint_indices, self._cid
+        for body, qi, qdi in zip(self.robots, q_new.tolist(), qd_new.tolist()):
+            reset(body, idx, [[v] for v in qi], [[v] for v in qdi], physicsClientId=cid)
+        self._dynamics = {}
+        self._state = (q_new, qd_new)
+        return InnerLoopReport(torques=clipped, saturated=hit.astype(int) * n_steps,
+                               qdd_measured=qdd.copy())
 
     # ------------------------------------------------------------------ human and load
     def set_human_points(self, points: np.ndarray) -> None:
