@@ -162,6 +162,8 @@ class CooperativeTransportParallelEnv(ParallelEnv):
     Args:
         render_mode: "rgb_array" (headless TinyRenderer) or "human" (PyBullet GUI).
         physics_hz, control_hz, policy_hz: the three rates.
+        fidelity: "paper" (computed torque at physics_hz, the default) or "ideal"
+            (ideal actuators, for training; hri_envs.sim, README "Performance").
         human: "scripted" (timed waypoints, no human agent), "agent" (the ``human``
             agent commands its walking velocity) or "none".
         human_reward: "adversarial" or "cooperative" (module docstring).
@@ -190,6 +192,7 @@ class CooperativeTransportParallelEnv(ParallelEnv):
         *,
         render_mode: str | None = None,
         physics_hz: float = 1000.0,
+        fidelity: str = "paper",
         control_hz: float = 100.0,
         policy_hz: float = 10.0,
         human: str = "scripted",
@@ -231,6 +234,7 @@ class CooperativeTransportParallelEnv(ParallelEnv):
             human_schedule=human_schedule,
             human_jitter=human_jitter,
             gui=render_mode == "human",
+            fidelity=fidelity,
         )
         self.metadata = {**self.metadata, "render_fps": policy_hz}
         n = self.core.n_robots

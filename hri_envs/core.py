@@ -144,6 +144,7 @@ class TransportCore:
         human_jitter: tuple[float, float] | None = None,
         human_policy: Callable[[float, np.ndarray], np.ndarray] | None = None,
         gui: bool = False,
+        fidelity: str = "paper",
     ) -> None:
         if human not in HUMAN_MODES:
             raise ConfigurationError(f"human must be one of {HUMAN_MODES}, got {human!r}")
@@ -187,6 +188,7 @@ class TransportCore:
             human_capsules=capsules,
             stations=dict(self.cell.stations),
             n_loads=2,
+            fidelity=fidelity,  # "paper" or "ideal" actuators (hri_envs.sim)
         )
         self._filter: ControlFilter | None = None
         self._human: ScriptedHuman | VelocityHuman | None = None

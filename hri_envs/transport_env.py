@@ -122,6 +122,8 @@ class CooperativeTransportEnv(gym.Env):
     Args:
         render_mode: "rgb_array" (headless TinyRenderer) or "human" (PyBullet GUI).
         physics_hz, control_hz, policy_hz: the three rates.
+        fidelity: "paper" (computed torque at physics_hz, the default) or "ideal"
+            (ideal actuators, for training; hri_envs.sim, README "Performance").
         human: "scripted" (timed waypoints), "velocity" (set_human_velocity or
             ``human_policy(t, points) -> (vx, vy)``) or "none".
         human_schedule: [(t, x, y), ...] for the scripted human; default: the
@@ -143,6 +145,7 @@ class CooperativeTransportEnv(gym.Env):
         *,
         render_mode: str | None = None,
         physics_hz: float = 1000.0,
+        fidelity: str = "paper",
         control_hz: float = 100.0,
         policy_hz: float = 10.0,
         human: str = "scripted",
@@ -172,6 +175,7 @@ class CooperativeTransportEnv(gym.Env):
             human_jitter=human_jitter,
             human_policy=human_policy,
             gui=render_mode == "human",
+            fidelity=fidelity,
         )
         self.metadata = {**self.metadata, "render_fps": policy_hz}
         self.max_episode_time = float(max_episode_time)
