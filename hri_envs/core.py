@@ -33,10 +33,6 @@ from shields.state import ShieldState
 
 ControlFilter = Callable[[ShieldState, float, np.ndarray], tuple[float, np.ndarray]]
 HUMAN_MODES = ("scripted", "velocity", "none")
-# Bound (m) on how much closer two surfaces can be than a skeleton point is to a segment
-# axis: the platform box's half-diagonal (0.64 m), the thickest capsule (0.16 m) and half
-# the longest bone (0.22 m), with margin.
-SURFACE_SLACK = 1.2
 
 
 @dataclass(frozen=True)
@@ -294,21 +290,9 @@ class TransportCore:
             a0 = np.einsum("nlij,nj->nli", kin.seg_jac0, qdd_applied) + kin.seg_jdqd0
             a1 = np.einsum("nlij,nj->nli", kin.seg_jac1, qdd_applied) + kin.seg_jdqd1
             self.frozen_rate = float(frozen.rate(a0, a1))
-        self.min_distance = self.sim.min_human_robot_distance(self._candidate_robots(h))
-
-    def _candidate_robots(self, h: HumanState) -> list[int]:
-        """Robots that can hold the closest point to the human.
-
-        The distance from the skeleton points to a robot's segment axes bounds the
-        true surface distance within the links' and capsules' radii, so a robot
-        farther than the nearest one by more than that slack cannot be closest.
-        """
-        p0, d = self.kin.seg_p0, self.kin.seg_p1 - self.kin.seg_p0
-        rel = h.positions[None, None] - p0[:, :, None]                  # (N, L, n_o, 3)
-        s = np.clip(np.einsum("nlok,nlk->nlo", rel, d) / np.maximum(
-            np.einsum("nlk,nlk->nl", d, d), 1e-12)[..., None], 0.0, 1.0)
-        gap = np.linalg.norm(rel - s[..., None] * d[:, :, None], axis=-1).min(axis=(1, 2))
-        return np.flatnonzero(gap <= gap.min() + SURFACE_SLACK).tolist()
+        # exact on every tick (contacts are counted per tick); the link frames prune it
+        self.min_distance = self.sim.min_human_robot_distance(
+            link_pos=kin.link_pos, link_rot=kin.link_rot)
 
     def _is_violation(self, value: float) -> bool:
         """A tick with F-bar < F-bar_min (relative tolerance, DESIGN.md 5)."""

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import os
 import sys
+import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -40,6 +41,7 @@ import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
 from hri_envs.errors import ConfigurationError, StateError
+from hri_envs.robot import LINK_NAMES
 
 ROBOT_URDF = "mobile_smart_six.urdf"
 ARM_JOINT_NAMES = ("base_x", "base_y", "j1", "j2", "j3", "j4", "j5", "j6")
@@ -51,6 +53,9 @@ LOAD_HALF_EXTENTS = (0.45, 0.45, 0.04)
 HUMAN_RGBA = (0.95, 0.55, 0.2, 1.0)
 # Where bodies wait when not in the scene (below the floor, far from every query).
 HIDDEN_POSITION = (0.0, 0.0, -50.0)
+# Slack (m) of the lower bound on a (bone, link) distance that prunes the distance
+# queries: Bullet's collision margins (<= 0.04 m) and the rounding of the link frames.
+DISTANCE_BOUND_SLACK = 0.1
 # "paper": computed torque at physics_hz; "ideal": ideal actuators (module docstring).
 FIDELITIES = ("paper", "ideal")
 
@@ -158,6 +163,10 @@ class BulletWorld:
         self.human_bones = [self._add_capsule(c) for c in self.human_capsules]
         self._bone_i = np.array([c.i for c in self.human_capsules], dtype=int)
         self._bone_j = np.array([c.j for c in self.human_capsules], dtype=int)
+        self._bone_half = np.array([0.5 * c.length for c in self.human_capsules])
+        self._bone_radius = np.array([c.radius for c in self.human_capsules])
+        self._bone_axes: tuple[np.ndarray, np.ndarray] | None = None  # (centres, z axes)
+        self._spheres = _link_spheres(self._urdf_path(), self._link_index)
         self.loads = [self._add_load() for _ in range(n_loads)]
         for xy in (stations or {}).values():
             self._add_station_marker(xy)
@@ -171,8 +180,12 @@ class BulletWorld:
         )
         self.floor = bc.createMultiBody(0, col, vis, [0.0, 0.0, 0.0])
 
+    @staticmethod
+    def _urdf_path():
+        return resources.files("hri_envs") / "assets" / ROBOT_URDF
+
     def _load_robot(self) -> int:
-        path = resources.files("hri_envs") / "assets" / ROBOT_URDF
+        path = self._urdf_path()
         if not path.is_file():
             raise ConfigurationError(f"robot URDF not found: {path}")
         flags = pybullet.URDF_USE_INERTIA_FROM_FILE
@@ -366,11 +379,17 @@ class BulletWorld:
         """Pose the human's capsules on the skeleton ``points`` (n_o, 3)."""
         points = np.asarray(points, dtype=float)
         a, b = points[self._bone_i], points[self._bone_j]
-        centres, quats = ((a + b) / 2).tolist(), _z_to(b - a).tolist()
-        for body, centre, quat in zip(self.human_bones, centres, quats, strict=True):
-            self._bc.resetBasePositionAndOrientation(body, centre, quat)
+        centres, quats = (a + b) / 2, _z_to(b - a)
+        reset, cid = pybullet.resetBasePositionAndOrientation, self._cid
+        for body, centre, quat in zip(self.human_bones, centres.tolist(), quats.tolist(),
+                                      strict=True):
+            reset(body, centre, quat, physicsClientId=cid)
+        x, y, z, w = quats.T  # the capsules' axes: the quaternions' image of z
+        axes = np.column_stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+        self._bone_axes = (centres, axes)
 
     def hide_human(self) -> None:
+        self._bone_axes = None
         for body in self.human_bones:
             self._bc.resetBasePositionAndOrientation(body, HIDDEN_POSITION, (0, 0, 0, 1))
 
@@ -382,20 +401,63 @@ class BulletWorld:
             self.loads[index], np.asarray(position, dtype=float), quaternion
         )
 
-    def min_human_robot_distance(self, robots: Sequence[int] | None = None) -> float:
+    def min_human_robot_distance(
+        self, robots: Sequence[int] | None = None, *,
+        link_pos: np.ndarray | None = None, link_rot: np.ndarray | None = None,
+    ) -> float:
         """True geometric distance between the human's capsules and robot links (m).
 
         Over every robot, or the given robot indices only. Negative values are
         penetration depths; ``inf`` when there is no human.
+
+        With the robots' URDF link frames ``link_pos`` (N, 10, 3) and ``link_rot``
+        (N, 10, 3, 3) (LINK_NAMES order, as hri_envs.kinematics gives them) the same
+        value costs a few (bone, link) queries instead of every (bone, robot) one: a
+        pair's distance is at least that of the capsule's axis to the link's bounding
+        sphere, less both radii and DISTANCE_BOUND_SLACK, so the pairs are queried in
+        the order of that bound until the bound passes the best distance found (a
+        link query returns the very number of the whole-body query).
         """
         bodies = self.robots if robots is None else [self.robots[i] for i in robots]
+        closest, cid = pybullet.getClosestPoints, self._cid
+        if link_pos is None or link_rot is None or self._bone_axes is None \
+                or not self.human_bones:
+            best = np.inf
+            for bone in self.human_bones:
+                for robot in bodies:
+                    pts = closest(bone, robot, MAX_DISTANCE_QUERY, physicsClientId=cid)
+                    if pts:
+                        best = min(best, min(pt[8] for pt in pts))
+            return float(best)
+        rows = list(range(self.n_robots)) if robots is None else list(robots)
+        bound = self._distance_bounds(np.asarray(link_pos, dtype=float)[rows],
+                                      np.asarray(link_rot, dtype=float)[rows])
+        flat = bound.ravel()
+        order = np.argsort(flat, kind="stable")
+        n_k = len(self._spheres[0])
+        n_pairs = len(rows) * n_k
         best = np.inf
-        for bone in self.human_bones:
-            for robot in bodies:
-                pts = self._bc.getClosestPoints(bone, robot, MAX_DISTANCE_QUERY)
-                if pts:
-                    best = min(best, min(pt[8] for pt in pts))
+        for k, lb in zip(order.tolist(), flat[order].tolist(), strict=True):
+            if lb >= best or lb > MAX_DISTANCE_QUERY:
+                break
+            bone, rest = divmod(k, n_pairs)
+            robot, link = divmod(rest, n_k)
+            pts = closest(self.human_bones[bone], self.robots[rows[robot]], MAX_DISTANCE_QUERY,
+                          linkIndexB=int(self._spheres[0][link]), physicsClientId=cid)
+            if pts:
+                best = min(best, min(pt[8] for pt in pts))
         return float(best)
+
+    def _distance_bounds(self, link_pos: np.ndarray, link_rot: np.ndarray) -> np.ndarray:
+        """Lower bounds (bones, robots, links) on the (bone, link) surface distances."""
+        _, frame, local, radius = self._spheres
+        centre = link_pos[:, frame] + np.einsum("nkab,kb->nka", link_rot[:, frame], local)
+        mid, axis = self._bone_axes
+        rel = centre[None] - mid[:, None, None]  # (B, N, K, 3)
+        along = np.einsum("bnka,ba->bnk", rel, axis)
+        np.clip(along, -self._bone_half[:, None, None], self._bone_half[:, None, None], out=along)
+        gap = np.linalg.norm(rel - along[..., None] * axis[:, None, None], axis=-1)
+        return gap - (self._bone_radius[:, None, None] + radius + DISTANCE_BOUND_SLACK)
 
     # ------------------------------------------------------------------ rendering
     def render(self, camera: CameraSpec = CameraSpec()) -> np.ndarray:
@@ -435,6 +497,32 @@ class BulletWorld:
         if not np.all(np.isfinite(arr)):
             raise ConfigurationError(f"{name} contains NaN or inf")
         return arr
+
+
+def _link_spheres(urdf, link_index: dict[str, int]) -> tuple[np.ndarray, ...]:
+    """Bounding spheres of the robot's collision primitives, from the URDF: PyBullet link
+    index, LINK_NAMES index of the link frame, centre in that frame (K, 3), radius (K,)."""
+    pb, frame, centre, radius = [], [], [], []
+    for link in ET.fromstring(urdf.read_text()).iter("link"):
+        for col in link.iter("collision"):
+            origin = col.find("origin")
+            xyz = [0.0, 0.0, 0.0] if origin is None else \
+                [float(v) for v in origin.get("xyz", "0 0 0").split()]
+            geom = col.find("geometry")
+            box, cyl = geom.find("box"), geom.find("cylinder")
+            if box is not None:
+                r = 0.5 * float(np.linalg.norm([float(v) for v in box.get("size").split()]))
+            elif cyl is not None:
+                r = float(np.hypot(float(cyl.get("radius")), 0.5 * float(cyl.get("length"))))
+            else:
+                raise ConfigurationError(f"unsupported collision geometry in link "
+                                         f"{link.get('name')!r} of the robot URDF")
+            pb.append(link_index[link.get("name")])
+            frame.append(LINK_NAMES.index(link.get("name")))
+            centre.append(xyz)
+            radius.append(r)
+    return (np.array(pb, dtype=int), np.array(frame, dtype=int), np.array(centre, dtype=float),
+            np.array(radius, dtype=float))
 
 
 def _display_available() -> bool:

@@ -308,3 +308,97 @@ def test_render_cell_tool_writes_the_png(tmp_path, monkeypatch):
     image = matplotlib.image.imread(out)
     assert image.shape[:2] == (120, 160)
     assert image[..., :3].std() > MIN_PIXEL_STD / 255.0
+
+
+# ---------------------------------------------------------------- distance pruning
+def test_pruned_distance_equals_every_pair_query_exactly():
+    """min_human_robot_distance with the link frames queries a few (bone, link) pairs;
+    its value must be the very number of the query over every (bone, robot) pair."""
+    from hri_envs.kinematics import forward_kinematics
+
+    core = TransportCore()
+    try:
+        core.reset(np.random.default_rng(0))
+        sim, points = core.sim, core.human_state.positions
+        rng = np.random.default_rng(1)
+        close = 0
+        for _ in range(120):
+            q = core.q0 + rng.normal(0.0, 0.5, core.q0.shape)
+            q[rng.integers(N_ROBOTS), :2] = points[2, :2] + rng.normal(0.0, 0.7, 2)
+            sim.reset_robots(q, np.zeros_like(q))
+            sim.set_human_points(points + [rng.normal(0.0, 0.3), 0.0, 0.0])
+            kin = forward_kinematics(q)
+            every = sim.min_human_robot_distance()
+            pruned = sim.min_human_robot_distance(link_pos=kin.link_pos, link_rot=kin.link_rot)
+            assert pruned == every
+            close += every < 0.3
+        assert close > 20  # contacts and near misses are covered
+    finally:
+        core.close()
+
+
+# ---------------------------------------------------------------- fidelity
+def test_ideal_fidelity_integrates_the_clipped_computed_torque_exactly():
+    """fidelity='ideal': one exact step of the acceleration M^-1 (clip(M qdd + h) - h)."""
+    world = new_world(fidelity="ideal")
+    try:
+        q0, qd0 = sinusoid_start()
+        world.reset_robots(q0, qd0)
+        mass, h = world.mass_matrix(q0), world.bias(q0, qd0)
+        period = STEPS_PER_CONTROL * H
+        for qdd_ref in (sinusoid_qdd(0.0), saturating_qdd(world, SATURATION_FACTOR)):
+            q, qd = world.joint_state()
+            mass, h = world.mass_matrix(q), world.bias(q, qd)
+            report = world.run_inner_loop(qdd_ref, STEPS_PER_CONTROL)
+            tau = np.einsum("nij,nj->ni", mass, qdd_ref) + h
+            clipped = np.clip(tau, -TAU_MAX, TAU_MAX)
+            np.testing.assert_array_equal(report.torques, clipped)
+            qdd = report.qdd_measured
+            np.testing.assert_allclose(np.einsum("nij,nj->ni", mass, qdd) + h, clipped,
+                                       rtol=TAU_RTOL, atol=1e-9)
+            q_end, qd_end = world.joint_state()
+            np.testing.assert_allclose(q_end, q + qd * period + 0.5 * qdd * period**2,
+                                       rtol=0, atol=1e-14)
+            np.testing.assert_allclose(qd_end, qd + qdd * period, rtol=0, atol=1e-14)
+            np.testing.assert_array_equal(report.saturated,
+                                          (clipped != tau) * STEPS_PER_CONTROL)
+        assert report.saturated.any()
+    finally:
+        world.close()
+
+
+def test_ideal_fidelity_follows_the_paper_loop_closely():
+    """Over the sinusoid the two fidelities' joint trajectories agree to 1e-5."""
+    runs = []
+    for fidelity in ("paper", "ideal"):
+        world = new_world(fidelity=fidelity)
+        try:
+            world.reset_robots(*sinusoid_start())
+            for k in range(int(TRACK_TIME / (STEPS_PER_CONTROL * H))):
+                world.run_inner_loop(sinusoid_qdd(k * STEPS_PER_CONTROL * H), STEPS_PER_CONTROL)
+            runs.append(world.joint_state())
+        finally:
+            world.close()
+    np.testing.assert_allclose(runs[1][0], runs[0][0], rtol=0, atol=1e-3)
+    np.testing.assert_allclose(runs[1][1], runs[0][1], rtol=0, atol=1e-2)
+
+
+def test_dynamics_of_the_current_state_are_kept_and_equal_fresh_calls(world):
+    q0, qd0 = sinusoid_start()
+    world.reset_robots(q0, qd0)
+    first_m, first_h = world.mass_matrix(q0), world.bias(q0, qd0)
+    first_m[:] = 0.0  # the caller's copy: the kept one is unaffected
+    other = q0 + 0.1
+    assert not np.array_equal(world.mass_matrix(other), world.mass_matrix(q0))
+    np.testing.assert_array_equal(world.bias(q0, qd0),
+                                  world.inverse_dynamics(q0, qd0, np.zeros_like(qd0)))
+    kept = world.mass_matrix(q0)
+    assert kept.any()  # the copy handed out was zeroed, not the kept matrix
+    world._dynamics = {}
+    np.testing.assert_array_equal(world.mass_matrix(q0), kept)  # a fresh call, same numbers
+    np.testing.assert_array_equal(world.bias(q0, qd0), first_h)
+
+
+def test_unknown_fidelity_is_refused():
+    with pytest.raises(ConfigurationError, match="fidelity"):
+        new_world(fidelity="fast")
