@@ -43,7 +43,8 @@ PANDA_ID = "PandaReach-v3"
 
 def _load() -> str:
     one, five, fifteen = os.getloadavg()
-    return f"load average {one:.2f} {five:.2f} {fifteen:.2f} (1, 5, 15 min) on {os.cpu_count()} cores"
+    return (f"load average {one:.2f} {five:.2f} {fifteen:.2f} (1, 5, 15 min) "
+            f"on {os.cpu_count()} cores")
 
 
 def _time_steps(env: gym.Env, act: Callable[[np.ndarray], np.ndarray], repeats: int,

@@ -5,7 +5,10 @@
 prints microseconds per call, the minimum and the median over R timeit repeats of K
 calls each, of evaluate_field + rate (the single pass the shield runs every control
 tick: F-bar, F-bar_i and the affine form of its rate, applied to the accelerations;
-issue #3 asks for under 150 us) and of the thin wrappers, for three scenes: the typical
+issue #14 asks for at most 40 us in every regime) through the compiled kernel (the
+default) and the numpy reference, of the other two fields a shield tick evaluates (the
+human frozen, and ungated with the human frozen) and of the three in one batched call,
+and of the thin wrappers, for three scenes: the typical
 one (robots carrying the load at full speed, every robot point faster than m_h), the
 one around m_h (robots slowed down so that their points cross m_h, one robot still),
 and a human point 5 cm from a link. The minimum is the figure to compare; on a shared
@@ -28,7 +31,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo, uninst
 
 import numpy as np  # noqa: E402
 
-from shields.field import evaluate_field, safety_field, safety_field_rate  # noqa: E402
+from shields.field import (  # noqa: E402
+    evaluate_field,
+    evaluate_fields,
+    safety_field,
+    safety_field_rate,
+)
 
 BASES = np.array([[0.0, 0.0], [2.0, 0.0], [1.0, 1.7]])  # platform centres, m
 LINKS = np.array([1.0, 0.8, 0.45, 0.59, 0.13, 0.65, 0.1, 0.1])  # segment lengths, m
@@ -82,6 +90,14 @@ def calls(cfg: tuple[np.ndarray, ...]) -> dict[str, Callable[[], object]]:
     p0, p1, v0, v1, a0, a1, hp, hv, ha = cfg
     return {
         "evaluate_field + rate": lambda: evaluate_field(p0, p1, v0, v1, hp, hv, ha).rate(a0, a1),
+        "  numpy reference": lambda: evaluate_field(
+            p0, p1, v0, v1, hp, hv, ha, backend="numpy").rate(a0, a1),
+        "  human frozen": lambda: evaluate_field(p0, p1, v0, v1, hp, 0 * hv, 0 * ha).rate(a0, a1),
+        "  ungated, frozen": lambda: evaluate_field(
+            p0, p1, v0, v1, hp, 0 * hv, 0 * ha, gated=False).rate(a0, a1),
+        "  all three, batched": lambda: evaluate_fields(
+            p0, p1, v0, v1, hp, ((hv, ha, True), (0 * hv, 0 * ha, True),
+                                 (0 * hv, 0 * ha, False))),
         "safety_field": lambda: safety_field(p0, p1, v0, v1, hp, hv),
         "safety_field_rate": lambda: safety_field_rate(p0, p1, v0, v1, a0, a1, hp, hv, ha),
     }

@@ -32,6 +32,12 @@ m_h (none when a cheap bound shows every robot point faster), which come first s
 they form a prefix of the chunk arrays; and scalar operands are 0-d arrays, because
 numpy converts a Python float on every call.
 
+Backends: ``backend="numba"`` (the default) runs the same rule as one compiled loop
+(shields.field_kernel, ~10x faster: no array calls at all); ``backend="numpy"`` runs the
+vectorised reference above, which the tests hold the kernel to (~1e-13 relative). Without
+numba installed the default falls back to numpy. ``evaluate_fields`` evaluates several
+human variants (e.g. the human frozen, the ungated field) of one robot state in one call.
+
 Guard: a human point closer than D_EPS to a segment's line counts as D_EPS away from
 it, so d >= D_EPS and every term stays finite (never a silent NaN); segments shorter
 than D_EPS count as points.
@@ -47,6 +53,13 @@ import numpy as np
 
 from shields.errors import ShieldConfigError
 from shields.field_quadrature import D_EPS, M_D, _integrate, _pair_sums  # noqa: F401
+
+try:  # the compiled kernel (numba is a runtime dependency; numpy is the reference)
+    from shields.field_kernel import field_kernel as _field_kernel
+    from shields.field_kernel import rule_tables as _rule_tables
+except ImportError:  # pragma: no cover - numba missing: the numpy reference
+    _field_kernel = None
+BACKENDS = ("numba", "numpy")
 
 M_H_DEFAULT = 0.1  # m/s, speed from which a robot point counts as moving (Sec. VI)
 F_MIN_DEFAULT = 0.1  # local safety of a still robot point (Sec. VI)
@@ -194,7 +207,7 @@ def evaluate_field(
     human_p: np.ndarray, human_v: np.ndarray, human_a: np.ndarray, *,
     m_h: float = M_H_DEFAULT, f_min: float = F_MIN_DEFAULT,
     nodes: int = NODES_DEFAULT, chunk_width: float = CHUNK_WIDTH_DEFAULT,
-    gated: bool = True,
+    gated: bool = True, backend: str = "numba",
 ) -> FieldEvaluation:
     """F-bar (eq. 19), F-bar_i (eq. 18) and the affine form of dF-bar/dt in one pass.
 
@@ -205,8 +218,17 @@ def evaluate_field(
     ungated field F-hat. Every local f is at least d + tanh(ddot) wherever m < 1 and
     tanh(ddot) <= f_min, so F-hat bounds F-bar from below there, and its rate depends on
     the robots' acceleration even at rest (docs/SHIELD.md).
+
+    ``backend``: "numba" (compiled, the default) or "numpy" (the reference); see the
+    module docstring.
     """
     prm = _params(m_h, f_min, nodes, chunk_width)
+    if backend == "numba" and _field_kernel is not None:
+        seg = _segment_rows(seg_p0, seg_p1, seg_v0, seg_v1)
+        return _compiled(seg, (seg_p0, seg_p1, seg_v0, seg_v1),
+                         _human_rows(human_p, human_v, human_a), prm, bool(gated))
+    if backend not in BACKENDS:
+        raise ShieldConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
     seg, hum = _inputs((seg_p0, seg_p1, seg_v0, seg_v1), (human_p, human_v, human_a), _SEG)
     sums, pair, atoms, n_alpha, n_nodes = _integrate(seg, hum[3:], prm, "affine",
                                                      gated=bool(gated))
@@ -238,6 +260,84 @@ def evaluate_field(
     )
 
 
+def evaluate_fields(
+    seg_p0: np.ndarray, seg_p1: np.ndarray, seg_v0: np.ndarray, seg_v1: np.ndarray,
+    human_p: np.ndarray, variants: tuple[tuple[np.ndarray, np.ndarray, bool], ...], *,
+    m_h: float = M_H_DEFAULT, f_min: float = F_MIN_DEFAULT,
+    nodes: int = NODES_DEFAULT, chunk_width: float = CHUNK_WIDTH_DEFAULT,
+    backend: str = "numba",
+) -> list[FieldEvaluation]:
+    """evaluate_field for one robot state and several human variants in one call.
+
+    ``variants``: (human_v, human_a, gated) each, e.g. the real human, the human frozen
+    (zero velocity and acceleration) and the ungated field with the human frozen, the
+    three fields a shield tick needs. Each result equals evaluate_field's with the same
+    arguments; the segments are validated and laid out once.
+    """
+    prm = _params(m_h, f_min, nodes, chunk_width)
+    if backend != "numba" or _field_kernel is None:
+        return [evaluate_field(seg_p0, seg_p1, seg_v0, seg_v1, human_p, v, a, m_h=m_h,
+                               f_min=f_min, nodes=nodes, chunk_width=chunk_width, gated=g,
+                               backend=backend) for v, a, g in variants]
+    arrays = (seg_p0, seg_p1, seg_v0, seg_v1)
+    seg = _segment_rows(*arrays)
+    return [_compiled(seg, arrays, _human_rows(human_p, v, a), prm, bool(g))
+            for v, a, g in variants]
+
+
+def _segment_rows(p0, p1, v0, v1) -> np.ndarray:
+    """(N, L, 12): p0, p1, v0, v1 side by side, validated as _inputs does."""
+    shape = getattr(p0, "shape", None)
+    if shape is not None and len(shape) == 3 and shape[2] == 3 and 0 not in shape and all(
+            type(a) is np.ndarray and a.dtype == np.float64 and a.shape == shape
+            for a in (p0, p1, v0, v1)):
+        return np.concatenate((p0, p1, v0, v1), axis=-1)
+    names = _SEG
+    shape = getattr(p0, "shape", None) or np.shape(p0)
+    if len(shape) != 3 or shape[2] != 3 or 0 in shape:
+        raise ShieldConfigError(f"seg_p0 must have shape (N, L, 3), N, L >= 1, got {shape}")
+    return _stacked(names, (p0, p1, v0, v1), shape, side_by_side=True)
+
+
+def _human_rows(p, v, a) -> np.ndarray:
+    """(n_o, 9): p, v, a side by side, validated as _inputs does."""
+    shape = getattr(p, "shape", None)
+    if shape is not None and len(shape) == 2 and shape[1] == 3 and shape[0] and all(
+            type(x) is np.ndarray and x.dtype == np.float64 and x.shape == shape
+            for x in (p, v, a)):
+        return np.concatenate((p, v, a), axis=-1)
+    shape = getattr(p, "shape", None) or np.shape(p)
+    if len(shape) != 2 or shape[1] != 3 or shape[0] == 0:
+        raise ShieldConfigError(f"human_p must have shape (n_o, 3), n_o >= 1, got {shape}")
+    return _stacked(_HUM, (p, v, a), shape, side_by_side=True)
+
+
+@lru_cache(maxsize=16)
+def _kernel_rule(nodes: int, width: float) -> tuple[np.ndarray, ...]:
+    return _rule_tables(nodes, width)
+
+
+def _compiled(seg: np.ndarray, seg_arrays: tuple, hum: np.ndarray, prm: FieldParams,
+              gated: bool) -> FieldEvaluation:
+    """evaluate_field through the compiled kernel, on rows from _segment_rows and
+    _human_rows."""
+    n_r, n_l = seg.shape[0], seg.shape[1]
+    x, w, grading = _kernel_rule(prm.nodes, prm.chunk_width)
+    per_robot, w_per_robot = np.empty(n_r), np.empty(n_r)
+    weights = np.empty((2, n_r, n_l, 3))
+    n_nodes = _field_kernel(seg, hum, float(prm.m_h), float(prm.f_min), gated, x, w,
+                            float(prm.chunk_width), grading, per_robot, w_per_robot, weights)
+    if n_nodes < 0:
+        _check_finite(_SEG, seg_arrays)
+        _check_finite(_HUM, tuple(hum[:, 3 * k: 3 * k + 3] for k in range(3)))
+    value = math.fsum(per_robot.tolist())
+    w_total = math.fsum(w_per_robot.tolist())
+    per_robot.flags.writeable = w_per_robot.flags.writeable = False
+    weights.flags.writeable = False
+    return FieldEvaluation(value=value, per_robot=per_robot, W0=weights[0], W1=weights[1],
+                           w=w_total, w_per_robot=w_per_robot, params=prm, n_nodes=n_nodes)
+
+
 # coef = _TO_ATOMS @ moments of (c2 then) c1 (s^0, s^1, s^2): the weights in W0, then W1,
 # of the atoms p0, e (then v0, dv): (1 - s)(r0 + e s) = r0 (1 - s) + e (s - s^2) and
 # s (r0 + e s) = r0 s + e s^2, the same for (v0 + dv s) with c2
@@ -255,6 +355,11 @@ def safety_field(
 ) -> float:
     """F-bar (eq. 19); evaluate_field(...).per_robot holds the F-bar_i of eq. 18."""
     prm = _params(m_h, f_min, nodes, chunk_width)
+    if _field_kernel is not None:  # the compiled pass (its rate costs little more)
+        seg = _segment_rows(seg_p0, seg_p1, seg_v0, seg_v1)
+        zeros = np.zeros(np.shape(human_p))
+        return _compiled(seg, (seg_p0, seg_p1, seg_v0, seg_v1),
+                         _human_rows(human_p, human_v, zeros), prm, True).value
     seg, hum = _inputs((seg_p0, seg_p1, seg_v0, seg_v1),
                        (human_p, human_v, np.zeros(np.shape(human_p))), _SEG)
     return float(_integrate(seg, hum[3:], prm, "value")[0][0].sum())

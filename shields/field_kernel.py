@@ -1,0 +1,308 @@
+"""Compiled kernel of the safety field and its affine rate (behind shields.field).
+
+The same quadrature rule as shields.field_quadrature (the numpy reference, which the
+tests hold this kernel to): Gauss-Legendre chunks in tau, s = s* + (h/|e|) sinh(tau),
+cut at the grid tau = (k - 1/2) chunk_width and at the robot-speed breakpoints around
+m_h, and the same integrands (eqs. 14-20). Written as loops over segments x human
+points x pieces x chunks x nodes, so nothing is materialised but a few accumulators:
+the numpy version is a fixed sequence of ~120 array calls whose overhead sets its time,
+this one is arithmetic only. Sums run in another order than numpy's, and the pair
+coefficients are formed from differences (r0 = p0 - po) rather than expanded dot
+products, so the two agree to rounding (~1e-13 relative), not bit for bit.
+
+Per node one expm1 gives sinh and cosh (accurate at tiny tau too, where a short
+segment puts every node; an interior chunk, of full width, scales a table of
+exp(+-x_n width / 2) instead, one exp per chunk) and one exp gives tanh.
+Compiled on first use with numba (cache=True: later processes load it from
+__pycache__); see README, Performance.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from shields.field_quadrature import D_EPS, M_C3, M_C4, M_C5, M_D, STILL_FRACTION, _rule
+
+# Reassociation, contraction and approximate reciprocals only: no-NaN / no-inf flags
+# would let LLVM drop the finiteness check.
+_FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
+N_BREAKS = 17  # 0, s_v - gap, 13 graded points, s_v + gap, 1 (field_quadrature._pieces)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+def _exp_tanh(x: float) -> float:
+    """tanh(x) = 1 - 2 / (exp(2 x) + 1): absolute error ~1e-16 (tanh(20) = 1 in double)."""
+    return 1.0 - 2.0 / (math.exp(2.0 * min(max(x, -20.0), 20.0)) + 1.0)
+
+
+# The node sums of one chunk, per speed kind (rows of field_quadrature._integrate, before
+# the chunk weight): f ch, ddot ch, then the moments of m sech^2 (s^0, s^1, s^2), of
+# m sech^2 ddot^2 and, for slow chunks, of c2 (s^0, s^1, s^2).
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+def _nodes_fast(ep, em, sh, wn, b, s_star, h, rho0, rho1, rho2):
+    sf = srate = sm0 = sm1 = sm2 = slast = 0.0
+    for n in range(ep.shape[0]):
+        ch = 0.5 * (ep[n] + em[n])
+        s = sh[n] * b + s_star
+        d = ch * h
+        ddot = ((s * rho2 + rho1) * s + rho0) / d
+        t = _exp_tanh(ddot)
+        w = wn[n]
+        sech = w * (1.0 - t * t)
+        sf += w * ((t + d) * ch)
+        srate += w * (ddot * ch)
+        sm0 += sech
+        sm1 += sech * s
+        sm2 += sech * s * s
+        slast += sech * ddot * ddot
+    return sf, srate, sm0, sm1, sm2, slast
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+def _nodes_still(ep, em, sh, wn, b, s_star, h, rho0, rho1, rho2, f_min):
+    sf = srate = 0.0
+    for n in range(ep.shape[0]):
+        ch = 0.5 * (ep[n] + em[n])
+        s = sh[n] * b + s_star
+        d = ch * h
+        ddot = ((s * rho2 + rho1) * s + rho0) / d
+        sf += wn[n] * ((d + f_min) * ch)
+        srate += wn[n] * (ddot * ch)
+    return sf, srate
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+def _nodes_slow(ep, em, sh, wn, b, s_star, h, rho0, rho1, rho2, f_min, vvc0, vvc1, vvc2):
+    sf = srate = sm0 = sm1 = sm2 = slast = sc0 = sc1 = sc2 = 0.0
+    for n in range(ep.shape[0]):
+        ch = 0.5 * (ep[n] + em[n])
+        s = sh[n] * b + s_star
+        d = ch * h
+        ddot = ((s * rho2 + rho1) * s + rho0) / d
+        t = _exp_tanh(ddot)
+        w = wn[n]
+        x2 = min(max((s * vvc0 + vvc1) * s + vvc2, 0.0), 1.0)  # |pdot|^2 / m_h^2
+        xs = math.sqrt(x2)
+        mm = ((x2 * M_C5 + M_C3) + M_C4 * xs) * x2 * xs  # m (eq. 15)
+        t_m = t - f_min
+        sf += w * (((t + d) - (1.0 - mm) * t_m) * ch)
+        srate += w * (ddot * ch)
+        sech = w * ((1.0 - t * t) * mm)
+        sm0 += sech
+        sm1 += sech * s
+        sm2 += sech * s * s
+        slast += sech * ddot * ddot
+        c2 = w * ((xs - 1.0) * (xs - 1.0) * xs * t_m * ch)  # m'(x) / x over M_D, times ds
+        sc0 += c2
+        sc1 += c2 * s
+        sc2 += c2 * s * s
+    return sf, srate, sm0, sm1, sm2, slast, sc0, sc1, sc2
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST)
+def field_kernel(seg, hum, m_h, f_min, gated, x, wgt, width, grading,
+                 per_robot, w_per_robot, weights):
+    """F-bar_i, w_i and the endpoint weights (W0, W1) of the affine rate.
+
+    seg (N, L, 12): p0, p1, v0, v1; hum (n_o, 9): p, v, a. Writes per_robot (N,),
+    w_per_robot (N,), weights (2, N, L, 3); returns the node count, or -1 if an input
+    is not finite (the caller names it).
+    """
+    n_r, n_l, n_o, n_n = seg.shape[0], seg.shape[1], hum.shape[0], x.shape[0]
+    for k in range(seg.size):
+        if not math.isfinite(seg.flat[k]):
+            return -1
+    for k in range(hum.size):
+        if not math.isfinite(hum.flat[k]):
+            return -1
+    eps2 = D_EPS * D_EPS
+    m2 = m_h * m_h
+    inv_m2 = 1.0 / m2
+    still2 = (STILL_FRACTION * m_h) ** 2
+    inv_width = 1.0 / width
+    k_c2 = M_D / m2
+    e0 = np.empty(n_n)
+    e1 = np.empty(n_n)
+    wn = np.empty(n_n)
+    exp_full = np.empty(n_n)  # exp of a full chunk's node offsets from its centre
+    exp_full_inv = np.empty(n_n)
+    ep_buf = np.empty(n_n)  # exp(tau), exp(-tau), sinh(tau) at a chunk's nodes
+    em_buf = np.empty(n_n)
+    sh_buf = np.empty(n_n)
+    for n in range(n_n):
+        e0[n] = 0.5 * width * (1.0 - x[n])
+        e1[n] = 0.5 * width * (1.0 + x[n])
+        wn[n] = wgt[n] * (0.5 * width / n_o)
+        exp_full[n] = math.exp(0.5 * width * x[n])
+        exp_full_inv[n] = math.exp(-0.5 * width * x[n])
+    n_g = grading.shape[0]
+    breaks = np.empty(N_BREAKS)
+    s_lo = np.empty(N_BREAKS - 1)
+    s_hi = np.empty(N_BREAKS - 1)
+    kind = np.empty(N_BREAKS - 1, dtype=np.int64)
+    poc = np.empty((n_o, 3))
+    for j in range(n_o):
+        for a in range(3):
+            poc[j, a] = hum[j, a] - hum[0, a]  # centred on the first human point
+    n_nodes = 0
+    for r in range(n_r):
+        f_r = 0.0
+        w_r = 0.0
+        for seg_l in range(n_l):
+            p0x = seg[r, seg_l, 0] - hum[0, 0]
+            p0y = seg[r, seg_l, 1] - hum[0, 1]
+            p0z = seg[r, seg_l, 2] - hum[0, 2]
+            ex = seg[r, seg_l, 3] - seg[r, seg_l, 0]
+            ey = seg[r, seg_l, 4] - seg[r, seg_l, 1]
+            ez = seg[r, seg_l, 5] - seg[r, seg_l, 2]
+            v0x, v0y, v0z = seg[r, seg_l, 6], seg[r, seg_l, 7], seg[r, seg_l, 8]
+            dvx = seg[r, seg_l, 9] - v0x
+            dvy = seg[r, seg_l, 10] - v0y
+            dvz = seg[r, seg_l, 11] - v0z
+            ee = ex * ex + ey * ey + ez * ez
+            vv2 = dvx * dvx + dvy * dvy + dvz * dvz
+            v0dv = v0x * dvx + v0y * dvy + v0z * dvz
+            vv1 = 2.0 * v0dv
+            vv0 = v0x * v0x + v0y * v0y + v0z * v0z
+            inv_len2 = 1.0 / max(ee, eps2)
+            inv_len = math.sqrt(inv_len2)
+            if ee <= eps2:  # a point: s* = 0
+                inv_len2 = 0.0
+            # speed pieces (field_quadrature._pieces): still 0, slow 1, fast 2
+            n_pc = 1
+            s_lo[0], s_hi[0], kind[0] = 0.0, 1.0, 2
+            if gated and min(vv0, vv0 + v0dv, vv0 + vv1 + vv2) < m2:
+                top = max(vv0, vv0 + vv1 + vv2)
+                whole = 2 - (1 if top <= still2 else 0) - (1 if top == 0.0 else 0)
+                a = max(vv2, eps2)
+                s_v = vv1 / a * -0.5
+                v_min2 = max(vv1 * s_v * 0.5 + vv0, 0.0)
+                gap = math.sqrt((m2 - min(v_min2, m2)) / a)
+                if abs(s_v - 0.5) < gap + 0.5 and gap > 0.0 and whole == 2:
+                    c = math.sqrt(v_min2 / a)
+                    breaks[0] = 0.0
+                    breaks[N_BREAKS - 1] = 1.0
+                    breaks[1] = min(max(-gap + s_v, 0.0), 1.0)
+                    for g in range(n_g):
+                        grade = max(min(c * grading[g], gap), -gap)
+                        breaks[2 + g] = min(max(grade + s_v, 0.0), 1.0)
+                    breaks[N_BREAKS - 2] = min(max(gap + s_v, 0.0), 1.0)
+                    n_pc = 0
+                    for q in range(N_BREAKS - 1):
+                        if breaks[q + 1] > breaks[q]:
+                            s_lo[n_pc], s_hi[n_pc] = breaks[q], breaks[q + 1]
+                            kind[n_pc] = 2 if q == 0 or q == N_BREAKS - 2 else 1
+                            n_pc += 1
+                else:
+                    kind[0] = whole
+            vvc0, vvc1, vvc2 = vv2 * inv_m2, vv1 * inv_m2, vv0 * inv_m2
+            # the moments over j of c1 (plain and times po_j) and of c2
+            m1_0 = m1_1 = m1_2 = 0.0
+            m2_0 = m2_1 = m2_2 = 0.0
+            q0x = q0y = q0z = q1x = q1y = q1z = 0.0
+            for j in range(n_o):
+                r0x, r0y, r0z = p0x - poc[j, 0], p0y - poc[j, 1], p0z - poc[j, 2]
+                u0x, u0y, u0z = v0x - hum[j, 3], v0y - hum[j, 4], v0z - hum[j, 5]
+                r0e = r0x * ex + r0y * ey + r0z * ez
+                s_star = -r0e * inv_len2
+                h2 = (r0x * r0x + r0y * r0y + r0z * r0z) + r0e * s_star
+                h = math.sqrt(max(h2, eps2))
+                b = h * inv_len
+                rho0 = r0x * u0x + r0y * u0y + r0z * u0z
+                rho1 = (r0x * dvx + r0y * dvy + r0z * dvz) + (ex * u0x + ey * u0y + ez * u0z)
+                rho2 = ex * dvx + ey * dvy + ez * dvz
+                acc0 = (u0x * u0x + u0y * u0y + u0z * u0z) \
+                    - (r0x * hum[j, 6] + r0y * hum[j, 7] + r0z * hum[j, 8])
+                acc1 = 2.0 * (u0x * dvx + u0y * dvy + u0z * dvz) \
+                    - (ex * hum[j, 6] + ey * hum[j, 7] + ez * hum[j, 8])
+                acc2 = vv2
+                pf = pw = 0.0
+                c1_0 = c1_1 = c1_2 = 0.0
+                c2_0 = c2_1 = c2_2 = 0.0
+                for pc in range(n_pc):
+                    kd = kind[pc]
+                    ua = math.asinh((s_lo[pc] - s_star) / b) * inv_width
+                    ub = math.asinh((s_hi[pc] - s_star) / b) * inv_width
+                    cell_a = np.rint(ua)
+                    n_ch = int(np.rint(ub) - cell_a) + 1
+                    for ci in range(n_ch):
+                        lo = max(ua, cell_a - 0.5 + ci)
+                        hi = min(ub, cell_a + 0.5 + ci)
+                        # exp(tau) at the nodes: a full chunk scales a table
+                        if lo == cell_a - 0.5 + ci and hi == cell_a + 0.5 + ci:
+                            ec = math.exp(0.5 * width * (lo + hi))
+                            eci = 1.0 / ec
+                            for n in range(n_n):
+                                ep_buf[n] = ec * exp_full[n]
+                                em_buf[n] = eci * exp_full_inv[n]
+                                sh_buf[n] = 0.5 * (ep_buf[n] - em_buf[n])
+                        else:  # expm1: sinh stays accurate at tiny tau (short segments)
+                            for n in range(n_n):
+                                big = math.expm1(e0[n] * lo + e1[n] * hi)
+                                inv = 1.0 / (1.0 + big)
+                                ep_buf[n] = 1.0 + big
+                                em_buf[n] = inv
+                                sh_buf[n] = 0.5 * big * (1.0 + inv)  # (e - 1/e) / 2
+                        if kd == 2:
+                            sf, srate, sm0, sm1, sm2, slast = _nodes_fast(
+                                ep_buf, em_buf, sh_buf, wn, b, s_star, h, rho0, rho1, rho2)
+                            sc0 = sc1 = sc2 = 0.0
+                        elif kd == 0:
+                            sf, srate = _nodes_still(ep_buf, em_buf, sh_buf, wn, b, s_star, h,
+                                                     rho0, rho1, rho2, f_min)
+                            sm0 = sm1 = sm2 = slast = sc0 = sc1 = sc2 = 0.0
+                        else:
+                            sf, srate, sm0, sm1, sm2, slast, sc0, sc1, sc2 = _nodes_slow(
+                                ep_buf, em_buf, sh_buf, wn, b, s_star, h, rho0, rho1, rho2, f_min,
+                                vvc0, vvc1, vvc2)
+                        n_nodes += n_n
+                        wt = (hi - lo) * b  # ds = b cosh(tau) dtau
+                        wd = wt / h  # ds / d = dtau / |e|
+                        pf += sf * wt
+                        sm0 *= wd
+                        sm1 *= wd
+                        sm2 *= wd
+                        pw += srate * wt + (acc0 * sm0 + acc1 * sm1 + acc2 * sm2) - slast * wd
+                        c1_0 += sm0
+                        c1_1 += sm1
+                        c1_2 += sm2
+                        c2_0 += sc0 * wt
+                        c2_1 += sc1 * wt
+                        c2_2 += sc2 * wt
+                f_r += pf
+                w_r += pw
+                m1_0 += c1_0
+                m1_1 += c1_1
+                m1_2 += c1_2
+                m2_0 += c2_0
+                m2_1 += c2_1
+                m2_2 += c2_2
+                q0x += (c1_0 - c1_1) * poc[j, 0]
+                q0y += (c1_0 - c1_1) * poc[j, 1]
+                q0z += (c1_0 - c1_1) * poc[j, 2]
+                q1x += c1_1 * poc[j, 0]
+                q1y += c1_1 * poc[j, 1]
+                q1z += c1_1 * poc[j, 2]
+            # W0 = sum_j int (1 - s) [c1 (p - po_j) + c2' pdot], W1 the same with s, and
+            # p - po_j = (p0 - po_j) + e s, pdot = v0 + dv s (c2' = c2 M_D / m_h^2)
+            a0p, a0e = m1_0 - m1_1, m1_1 - m1_2
+            a0v, a0d = k_c2 * (m2_0 - m2_1), k_c2 * (m2_1 - m2_2)
+            a1p, a1e, a1v, a1d = m1_1, m1_2, k_c2 * m2_1, k_c2 * m2_2
+            weights[0, r, seg_l, 0] = a0p * p0x + a0e * ex + a0v * v0x + a0d * dvx - q0x
+            weights[0, r, seg_l, 1] = a0p * p0y + a0e * ey + a0v * v0y + a0d * dvy - q0y
+            weights[0, r, seg_l, 2] = a0p * p0z + a0e * ez + a0v * v0z + a0d * dvz - q0z
+            weights[1, r, seg_l, 0] = a1p * p0x + a1e * ex + a1v * v0x + a1d * dvx - q1x
+            weights[1, r, seg_l, 1] = a1p * p0y + a1e * ey + a1v * v0y + a1d * dvy - q1y
+            weights[1, r, seg_l, 2] = a1p * p0z + a1e * ez + a1v * v0z + a1d * dvz - q1z
+        per_robot[r] = f_r
+        w_per_robot[r] = w_r
+    return n_nodes
+
+
+def rule_tables(nodes: int, width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [-1, 1], and the speed grading (sorted)."""
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    return x, w, np.ascontiguousarray(_rule(nodes, width)[2][:, 0])
