@@ -20,6 +20,10 @@ angular part of Jdot qdot is alpha_6. Tests check both forms against finite
 differences and PyBullet.
 Segment points (eq. 16) are rigid in one link, so the velocity / acceleration of
 p^s is the interpolation of the endpoint values (DESIGN.md sec. 2).
+
+Backends: ``backend="numba"`` (the default) runs the same recursion compiled
+(hri_envs.kinematics_kernel); ``backend="numpy"`` runs the array code below, the
+reference the tests hold the kernel to. Without numba the default falls back to numpy.
 """
 
 from __future__ import annotations
@@ -41,6 +45,12 @@ from hri_envs.robot import (
     RobotLimits,
 )
 
+try:  # the compiled kernel (numba is a runtime dependency; numpy is the reference)
+    from hri_envs.kinematics_kernel import fk_kernel as _fk_kernel
+except ImportError:  # pragma: no cover - numba missing: the numpy reference
+    _fk_kernel = None
+
+BACKENDS = ("numba", "numpy")
 N_LINKS = len(LINK_NAMES)
 _ARM0 = LINK_NAMES.index("turret")  # link index of the first arm link
 _TCP = LINK_NAMES.index(TCP_LINK)
@@ -94,6 +104,7 @@ class _Tables:
     point_body: np.ndarray  # (P,) number of arm joints moving it (0 = platform, 6 = wrist on)
     point_local: np.ndarray  # (P, 3, 1) its coordinates in that link frame
     point_mask: np.ndarray  # (6, 1, P) 1 where arm joint k moves the point
+    kernel_args: tuple  # the tables as the compiled kernel takes them
 
 
 _CACHE: dict[int, tuple[RobotGeometry, _Tables]] = {}
@@ -116,12 +127,17 @@ def _tables(geometry: RobotGeometry) -> _Tables:
     body = np.clip(links - _PLATFORM, 0, N_ARM_JOINTS)
     mask = (np.arange(N_ARM_JOINTS)[:, None] < body[None, :]).astype(float)[:, None]
     rot, pos = origins[:, :3, :3], origins[:, :3, 3]
-    tables = _Tables(
+    tab = dict(
         rot_cos=rot * (1.0, 1.0, 0.0), rot_sin=rot[..., (1, 0, 2)] * (1.0, -1.0, 0.0),
         rot_fixed=rot * (0.0, 0.0, 1.0), joint_pos=pos.copy(),
         child_pos=np.concatenate((pos[1:], tool[None, :3, 3])), tool_rot=tool[:3, :3].copy(),
         point_link=links, point_body=body, point_local=np.array(local, dtype=float)[..., None],
         point_mask=mask)
+    kernel_args = tuple(np.ascontiguousarray(a) for a in (
+        tab["rot_cos"], tab["rot_sin"], tab["rot_fixed"], tab["joint_pos"], tab["child_pos"],
+        tab["tool_rot"], links.astype(np.int64), body.astype(np.int64),
+        tab["point_local"][..., 0], mask[:, 0]))
+    tables = _Tables(**tab, kernel_args=kernel_args)
     if len(_CACHE) > 8:
         _CACHE.clear()
     _CACHE[id(geometry)] = (geometry, tables)
@@ -144,16 +160,31 @@ def _batch(x: np.ndarray, name: str, width: int = N_JOINTS) -> np.ndarray:
 
 def forward_kinematics(
     q: np.ndarray, qd: np.ndarray | None = None, geometry: RobotGeometry = DEFAULT_GEOMETRY,
+    *, backend: str = "numba",
 ) -> KinematicsResult:
     """Kinematics of N robots at joint positions ``q`` and velocities ``qd`` (both (N, 8)).
 
-    ``qd = None`` means zero velocity. Raises ConfigurationError on a bad shape or NaN.
+    ``qd = None`` means zero velocity. ``backend``: "numba" (compiled, the default) or
+    "numpy" (the reference). Raises ConfigurationError on a bad shape, NaN or an unknown
+    backend.
     """
     q = _batch(q, "q")
     qd = np.zeros_like(q) if qd is None else _batch(qd, "qd")
     if qd.shape != q.shape:
         raise ConfigurationError(f"qd must have shape {q.shape} like q, got {qd.shape}")
     t = _tables(geometry)
+    if backend == "numba" and _fk_kernel is not None:
+        p, v, a, jac, link_pos, link_rot, ee_vel, ee_jac, ee_jdqd = _fk_kernel(
+            np.ascontiguousarray(q), np.ascontiguousarray(qd), *t.kernel_args)
+        s0, s1 = slice(0, N_SEGMENTS), slice(N_SEGMENTS, 2 * N_SEGMENTS)
+        return KinematicsResult(
+            ee_pos=p[:, -1], ee_rot=link_rot[:, _TCP], ee_vel=ee_vel, ee_jacobian=ee_jac,
+            ee_jdqd=ee_jdqd, seg_p0=p[:, s0], seg_p1=p[:, s1], seg_v0=v[:, s0],
+            seg_v1=v[:, s1], seg_jac0=jac[:, s0], seg_jac1=jac[:, s1], seg_jdqd0=a[:, s0],
+            seg_jdqd1=a[:, s1], link_pos=link_pos, link_rot=link_rot,
+        )
+    if backend not in BACKENDS:
+        raise ConfigurationError(f"backend must be one of {BACKENDS}, got {backend!r}")
     n = q.shape[0]
 
     # Link frames in LINK_NAMES order. The base only translates, so anchor, carriage and
