@@ -9,6 +9,9 @@ min-jerk moves; :class:`VelocityHuman` follows velocity commands (a learned huma
 
 from __future__ import annotations
 
+import math
+from bisect import bisect_right
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -52,6 +55,16 @@ _MIN_COMMAND = 1e-6  # m/s, slower commands keep the current heading target
 def _min_jerk(tau: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Rest-to-rest quintic s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 and its 3 derivatives."""
     t = np.asarray(tau, dtype=float)
+    return (
+        t**3 * (10.0 + t * (-15.0 + 6.0 * t)),
+        30.0 * t**2 * (1.0 - t) ** 2,
+        60.0 * t * (1.0 - t) * (1.0 - 2.0 * t),
+        60.0 + t * (-360.0 + 360.0 * t),
+    )
+
+
+def _min_jerk_scalar(t: float) -> tuple[float, float, float, float]:
+    """_min_jerk of one float, in plain floats (numpy's scalar calls cost ~1 us each)."""
     return (
         t**3 * (10.0 + t * (-15.0 + 6.0 * t)),
         30.0 * t**2 * (1.0 - t) ** 2,
@@ -173,6 +186,10 @@ class ScriptedHuman:
             delta.append(turn)
         self._turn_start, self._turn_width = np.array(start), np.array(width)
         self._turn_delta = np.array(delta)
+        # the same tables as floats, for state(t) at one instant
+        self._scalar = (self._t.tolist(), self._xy.tolist(), self._delta.tolist(),
+                        self._dur.tolist(), self._walked.tolist(), self._length.tolist(),
+                        list(zip(start, width, delta, strict=True)))
 
     @property
     def t_start(self) -> float:
@@ -202,8 +219,27 @@ class ScriptedHuman:
         )
 
     def state(self, t: float) -> HumanState:
-        """The skeleton at time t (s)."""
-        return self.states(float(t))
+        """The skeleton at time t (s): states(t) computed in plain floats and posed by the
+        compiled kernel (hri_envs.skeleton); states is the reference."""
+        t = float(t)
+        if not math.isfinite(t):
+            raise ConfigurationError(f"time must be finite, got {t}")
+        times, xys, deltas, durs, walked, lengths, turns = self._scalar
+        k = min(max(bisect_right(times, t) - 1, 0), len(durs) - 1)
+        T = durs[k]
+        tau = min(max((t - times[k]) / T, 0.0), 1.0)
+        s, s1, s2, s3 = _min_jerk_scalar(tau)
+        (x0, y0), (dx, dy) = xys[k], deltas[k]
+        v, a, j = s1 / T, s2 / T**2, s3 / T**3
+        xy, vel = np.array([x0 + dx * s, y0 + dy * s]), np.array([dx * v, dy * v])
+        acc, jerk = np.array([dx * a, dy * a]), np.array([dx * j, dy * j])
+        psi = [self._heading0, 0.0, 0.0]
+        for start, width, delta in turns:
+            h, h1, h2, _ = _min_jerk_scalar(min(max((t - start) / width, 0.0), 1.0))
+            psi[0] += h * delta
+            psi[1] += h1 / width * delta
+            psi[2] += h2 / width**2 * delta
+        return _pose(self.body, xy, vel, acc, jerk, _Jet(*psi), walked[k] + lengths[k] * s)
 
     def states(self, t: ArrayLike) -> HumanState:
         """The skeleton at an array of times (s): every HumanState field gains t's shape in front

@@ -10,17 +10,27 @@ Gait: the phase advances with distance walked (one cycle per stride) and the swi
 ``w / (1 + w)`` with ``w = (speed / gait_speed)**2``: zero when standing, smooth in the velocity
 vector even through rest. Legs, arms and a small pelvis drop are sinusoids of the phase scaled by
 that amplitude; limbs are rigid links rotating in the sagittal plane, so bone lengths never change.
+
+One instant (the env's every control tick) runs compiled (hri_envs.skeleton_kernel, the same
+jets as tuples); batches of instants and ``_pose(..., backend="numpy")`` run the numpy code
+below, the reference the tests hold the kernel to.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from hri_envs.errors import ConfigurationError
+
+try:  # the compiled single-instant pose (numba is a runtime dependency)
+    from hri_envs.skeleton_kernel import pose_kernel as _pose_kernel
+except ImportError:  # pragma: no cover - numba missing: the numpy reference
+    _pose_kernel = None
 
 __all__ = ["BONES", "N_POINTS", "POINT_NAMES", "HumanBody", "HumanState"]
 
@@ -227,6 +237,22 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("...i,...i->...", a, b)[..., None]
 
 
+@lru_cache(maxsize=8)
+def _kernel_body(body: HumanBody) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The body's parameters, y offsets and z offsets as pose_kernel takes them."""
+    neck = body.pelvis_to_torso + body.torso_to_neck
+    shoulder = neck - body.shoulder_drop
+    prm = np.array([
+        body.gait_speed, body.stride_length, body.hip_swing, body.arm_swing, body.elbow_flex,
+        body.knee_flex, body.upper_arm_length, body.forearm_length, body.thigh_length,
+        body.shin_length, body.hip_height, body.bob_depth, shoulder])
+    z_off = np.zeros(N_POINTS)
+    z_off[:5] = [neck + body.neck_to_head, neck, body.pelvis_to_torso, shoulder, shoulder]
+    sw, hw = 0.5 * body.shoulder_width, 0.5 * body.hip_width
+    ly = np.array([0.0, 0.0, 0.0, sw, -sw, sw, -sw, sw, -sw, hw, -hw, hw, -hw, hw, -hw])
+    return prm, ly, z_off
+
+
 def _pose(
     body: HumanBody,
     xy: np.ndarray,
@@ -235,10 +261,23 @@ def _pose(
     jerk: np.ndarray,
     heading: _Jet,
     distance: ArrayLike,
+    backend: str = "numba",
 ) -> HumanState:
     """Skeleton from the pelvis planar motion (position, velocity, acceleration, jerk: (..., 2)),
     the heading jet and the distance walked (...). Shared by both humans; batched over the
-    leading axes (per-instant quantities carry a trailing axis of 1 to broadcast over limbs)."""
+    leading axes (per-instant quantities carry a trailing axis of 1 to broadcast over limbs).
+    One instant runs compiled unless ``backend="numpy"`` (the reference)."""
+    if backend == "numba" and _pose_kernel is not None and np.shape(xy) == (2,) \
+            and np.ndim(heading.v) == 0:
+        prm, ly, z_off = _kernel_body(body)
+        arrays = [np.asarray(a, dtype=float) for a in (xy, vel, acc, jerk)]
+        psi = np.array([heading.v, heading.d, heading.dd], dtype=float)
+        out = _pose_kernel(prm, *arrays, psi, float(distance), ly, z_off)
+        for a in out:
+            a.flags.writeable = False
+        pelvis_xy, pelvis_vel = arrays[0].copy(), arrays[1].copy()
+        pelvis_xy.flags.writeable = pelvis_vel.flags.writeable = False
+        return HumanState(*out, pelvis_xy, pelvis_vel, float(heading.v))
     speed = np.hypot(vel[..., :1], vel[..., 1:])
     # amplitude from the squared speed: smooth in the velocity vector, zero at rest
     w = _Jet(_dot(vel, vel), 2.0 * _dot(vel, acc), 2.0 * (_dot(acc, acc) + _dot(vel, jerk)))

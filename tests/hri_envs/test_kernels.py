@@ -1,7 +1,9 @@
 """The compiled kernels of hri_envs against their numpy references (~1e-12).
 
 Forward kinematics (hri_envs.kinematics_kernel) over many random configurations and
-velocities, well outside the workspace the env visits too.
+velocities, well outside the workspace the env visits too; the skeleton pose of one
+instant (hri_envs.skeleton_kernel, and ScriptedHuman.state's float path) over whole
+schedules, jittered ones, and random pelvis motions through rest.
 """
 
 from __future__ import annotations
@@ -14,7 +16,9 @@ import pytest
 from hri_envs.cell import WorkCell
 from hri_envs.errors import ConfigurationError
 from hri_envs.formation import initial_configuration
+from hri_envs.human import ScriptedHuman, VelocityHuman
 from hri_envs.kinematics import forward_kinematics
+from hri_envs.skeleton import HumanBody, _Jet, _pose
 
 Q0, _ = initial_configuration(WorkCell())
 RTOL = 1e-12
@@ -49,3 +53,48 @@ def test_compiled_kinematics_at_rest_and_qd_none():
 def test_unknown_kinematics_backend_is_refused():
     with pytest.raises(ConfigurationError, match="backend"):
         forward_kinematics(Q0, backend="c")
+
+
+def assert_same_pose(new, ref, rtol=RTOL):
+    for name in ("positions", "velocities", "accelerations", "pelvis_xy", "pelvis_velocity"):
+        a, b = getattr(new, name), np.asarray(getattr(ref, name))
+        assert a.shape == b.shape, name
+        assert np.abs(a - b).max() <= rtol * (np.abs(b).max() + 1e-300), name
+        assert not a.flags.writeable, name
+    assert abs(new.heading - float(ref.heading)) <= rtol * (1.0 + abs(float(ref.heading)))
+
+
+@pytest.mark.parametrize("jitter", [None, (1.0, 0.3), (3.0, 1.0)])
+def test_scripted_state_matches_the_vectorised_states(jitter):
+    human = ScriptedHuman(WorkCell().human_schedule())
+    if jitter is not None:
+        human = human.jittered(np.random.default_rng(4), *jitter)
+    times = np.concatenate([np.linspace(-1.0, human.t_end + 2.0, 700), human.schedule[:, 0]])
+    batch = human.states(times)
+    for k, t in enumerate(times):
+        ref = type(batch)(*(np.asarray(getattr(batch, f.name))[k]
+                            for f in dataclasses.fields(batch)))
+        assert_same_pose(human.state(t), ref)
+
+
+def test_compiled_pose_matches_numpy_for_random_motions():
+    rng = np.random.default_rng(9)
+    bodies = (HumanBody(), HumanBody().scaled(1.55), HumanBody().scaled(1.95))
+    for k in range(300):
+        body = bodies[k % 3]
+        xy, vel, acc, jerk = (rng.normal(0.0, s, 2) for s in (3.0, 1.0, 2.0, 5.0))
+        if k % 5 == 0:
+            vel = np.zeros(2)  # at rest: the amplitude and the phase rate vanish
+        heading = _Jet(*rng.normal(0.0, (3.0, 1.0, 2.0)))
+        distance = rng.uniform(0.0, 50.0)
+        assert_same_pose(_pose(body, xy, vel, acc, jerk, heading, distance),
+                         _pose(body, xy, vel, acc, jerk, heading, distance, backend="numpy"))
+
+
+def test_velocity_human_pose_is_the_compiled_one():
+    human = VelocityHuman((1.0, -2.0))
+    human.set_velocity(np.array([0.8, 0.3]))
+    for _ in range(50):
+        human.step(0.01)
+        state = human.state()
+        assert state.positions.shape == (15, 3) and np.isfinite(state.accelerations).all()
