@@ -14,10 +14,11 @@ what the simulated plant feels.
 
 Fidelity (``fidelity=``): ``"paper"`` (the default, and what ``hri reproduce`` runs)
 steps that loop at ``physics_hz``. ``"ideal"`` is the ideal-actuator mode for training:
-once per control period PyBullet supplies M(q) and h(q, qd), the computed torque
-M qdd_ref + h is clipped to the limits exactly as above, the acceleration those torques
-give, qdd = M^-1 (tau - h), is held over the period and integrated exactly
-(q += qd T + qdd T^2 / 2, qd += qdd T), and PyBullet still measures every distance.
+once per control period PyBullet computes the torque M qdd_ref + h (inverse dynamics),
+clipped to the limits exactly as above; the acceleration those torques give (qdd_ref, or
+M^-1 (tau - h) where a torque was clipped) is held over the period and integrated
+exactly (q += qd T + qdd T^2 / 2, qd += qdd T), and PyBullet still measures every
+distance.
 
 Cost: a PyBullet call through ``BulletClient`` costs a Python attribute lookup and a
 wrapper call besides the call itself, and the inner loop makes ten calls per physics
@@ -356,12 +357,12 @@ class BulletWorld:
         """One control period with ideal actuators: exact integration of the acceleration
         that the clipped computed torque gives at the period's start."""
         q, qd = self.joint_state()
-        mass, h = self.mass_matrix(q), self.bias(q, qd)
-        tau = np.einsum("nij,nj->ni", mass, qdd_ref) + h
+        tau = self._inverse_dynamics(q, qd, qdd_ref)  # the paper loop's first torque
         clipped = np.clip(tau, -self.tau_max, self.tau_max)
         hit = np.abs(clipped - tau) > 0.0
         qdd = qdd_ref
-        if hit.any():
+        if hit.any():  # the acceleration the clipped torques give: M qdd = tau - h
+            mass, h = self.mass_matrix(q), self.bias(q, qd)
             qdd = np.linalg.solve(mass, (clipped - h)[..., None])[..., 0]
         period = n_steps * self.dt
         q_new = q + qd * period + (0.5 * period * period) * qdd

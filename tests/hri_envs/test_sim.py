@@ -339,7 +339,8 @@ def test_pruned_distance_equals_every_pair_query_exactly():
 
 # ---------------------------------------------------------------- fidelity
 def test_ideal_fidelity_integrates_the_clipped_computed_torque_exactly():
-    """fidelity='ideal': one exact step of the acceleration M^-1 (clip(M qdd + h) - h)."""
+    """fidelity='ideal': one exact step of the acceleration M^-1 (clip(tau) - h), tau the
+    computed torque M qdd + h (inverse dynamics, as the paper loop's first step)."""
     world = new_world(fidelity="ideal")
     try:
         q0, qd0 = sinusoid_start()
@@ -350,7 +351,9 @@ def test_ideal_fidelity_integrates_the_clipped_computed_torque_exactly():
             q, qd = world.joint_state()
             mass, h = world.mass_matrix(q), world.bias(q, qd)
             report = world.run_inner_loop(qdd_ref, STEPS_PER_CONTROL)
-            tau = np.einsum("nij,nj->ni", mass, qdd_ref) + h
+            tau = world.inverse_dynamics(q, qd, qdd_ref)
+            np.testing.assert_allclose(tau, np.einsum("nij,nj->ni", mass, qdd_ref) + h,
+                                       rtol=TAU_RTOL, atol=1e-9)
             clipped = np.clip(tau, -TAU_MAX, TAU_MAX)
             np.testing.assert_array_equal(report.torques, clipped)
             qdd = report.qdd_measured
