@@ -44,6 +44,12 @@ from pybullet_utils.bullet_client import BulletClient
 from hri_envs.errors import ConfigurationError, StateError
 from hri_envs.robot import LINK_NAMES
 
+try:  # compiled per-tick geometry (numba is a runtime dependency; numpy is the reference)
+    from hri_envs.sim_kernels import capsule_poses as _capsule_poses
+    from hri_envs.sim_kernels import distance_bounds as _distance_bounds_kernel
+except ImportError:  # pragma: no cover - numba missing: the numpy reference
+    _capsule_poses = _distance_bounds_kernel = None
+
 ROBOT_URDF = "mobile_smart_six.urdf"
 ARM_JOINT_NAMES = ("base_x", "base_y", "j1", "j2", "j3", "j4", "j5", "j6")
 # Distance (m) up to which closest points are searched for the true human-robot distance.
@@ -378,15 +384,15 @@ class BulletWorld:
     # ------------------------------------------------------------------ human and load
     def set_human_points(self, points: np.ndarray) -> None:
         """Pose the human's capsules on the skeleton ``points`` (n_o, 3)."""
-        points = np.asarray(points, dtype=float)
-        a, b = points[self._bone_i], points[self._bone_j]
-        centres, quats = (a + b) / 2, _z_to(b - a)
+        points = np.ascontiguousarray(points, dtype=float)
+        if _capsule_poses is not None:
+            centres, quats, axes = _capsule_poses(points, self._bone_i, self._bone_j)
+        else:
+            centres, quats, axes = _capsule_poses_numpy(points, self._bone_i, self._bone_j)
         reset, cid = pybullet.resetBasePositionAndOrientation, self._cid
         for body, centre, quat in zip(self.human_bones, centres.tolist(), quats.tolist(),
                                       strict=True):
             reset(body, centre, quat, physicsClientId=cid)
-        x, y, z, w = quats.T  # the capsules' axes: the quaternions' image of z
-        axes = np.column_stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
         self._bone_axes = (centres, axes)
 
     def hide_human(self) -> None:
@@ -451,6 +457,16 @@ class BulletWorld:
 
     def _distance_bounds(self, link_pos: np.ndarray, link_rot: np.ndarray) -> np.ndarray:
         """Lower bounds (bones, robots, links) on the (bone, link) surface distances."""
+        _, frame, local, radius = self._spheres
+        mid, axis = self._bone_axes
+        if _distance_bounds_kernel is not None:
+            return _distance_bounds_kernel(
+                np.ascontiguousarray(link_pos), np.ascontiguousarray(link_rot), frame, local,
+                radius, mid, axis, self._bone_half, self._bone_radius, DISTANCE_BOUND_SLACK)
+        return self._distance_bounds_numpy(link_pos, link_rot)
+
+    def _distance_bounds_numpy(self, link_pos: np.ndarray, link_rot: np.ndarray) -> np.ndarray:
+        """The reference form of _distance_bounds."""
         _, frame, local, radius = self._spheres
         centre = link_pos[:, frame] + np.einsum("nkab,kb->nka", link_rot[:, frame], local)
         mid, axis = self._bone_axes
@@ -531,6 +547,17 @@ def _display_available() -> bool:
     if not sys.platform.startswith("linux"):
         return True
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _capsule_poses_numpy(points: np.ndarray, bone_i: np.ndarray,
+                         bone_j: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres, quaternions and z axes of the bones: the reference of
+    hri_envs.sim_kernels.capsule_poses."""
+    a, b = points[bone_i], points[bone_j]
+    centres, quats = (a + b) / 2, _z_to(b - a)
+    x, y, z, w = quats.T  # the capsules' axes: the quaternions' image of z
+    axes = np.column_stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+    return centres, quats, axes
 
 
 def _z_to(directions: np.ndarray) -> np.ndarray:

@@ -405,3 +405,29 @@ def test_dynamics_of_the_current_state_are_kept_and_equal_fresh_calls(world):
 def test_unknown_fidelity_is_refused():
     with pytest.raises(ConfigurationError, match="fidelity"):
         new_world(fidelity="fast")
+
+
+def test_compiled_capsule_poses_and_bounds_match_numpy():
+    from hri_envs.kinematics import forward_kinematics
+    from hri_envs.sim import _capsule_poses_numpy
+    from hri_envs.sim_kernels import capsule_poses
+
+    core = TransportCore()
+    try:
+        core.reset(np.random.default_rng(0))
+        sim, rng = core.sim, np.random.default_rng(2)
+        for k in range(50):
+            points = core.human_state.positions + rng.normal(0.0, 0.2, (15, 3))
+            if k == 0:  # a bone pointing straight down: the half-turn branch
+                points[sim._bone_j[0]] = points[sim._bone_i[0]] - [0.0, 0.0, 0.3]
+            new = capsule_poses(points, sim._bone_i, sim._bone_j)
+            ref = _capsule_poses_numpy(points, sim._bone_i, sim._bone_j)
+            for a, b in zip(new, ref, strict=True):
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
+            sim.set_human_points(points)
+            kin = forward_kinematics(core.q0 + rng.normal(0.0, 0.5, core.q0.shape))
+            np.testing.assert_allclose(sim._distance_bounds(kin.link_pos, kin.link_rot),
+                                       sim._distance_bounds_numpy(kin.link_pos, kin.link_rot),
+                                       rtol=0, atol=1e-13)
+    finally:
+        core.close()
