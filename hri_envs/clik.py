@@ -14,6 +14,9 @@ drift term therefore also holds a null-space posture,
 
 on the arm joints only, which leaves the task untouched (J (I - J^+ J) = 0) and
 lets the bases carry the formation; delta_u stays free for the policy.
+
+The law runs compiled (hri_envs.clik_kernel; J^+ = J^T (J J^T)^-1 by Cholesky) unless
+``backend="numpy"`` (the reference, J^+ by SVD) or the Jacobian is singular.
 """
 
 from __future__ import annotations
@@ -25,6 +28,11 @@ import numpy as np
 from hri_envs.errors import ConfigurationError
 from hri_envs.robot import N_JOINTS
 from hri_envs.task import POSE_DIM, AnalyticPose, Reference
+
+try:  # the compiled law (numba is a runtime dependency; numpy is the reference)
+    from hri_envs.clik_kernel import clik_kernel as _clik_kernel
+except ImportError:  # pragma: no cover - numba missing: the numpy reference
+    _clik_kernel = None
 
 N_BASE_JOINTS = 2  # x, y prismatic joints of the platform
 
@@ -88,13 +96,25 @@ class Clik:
         self._arm = np.r_[np.zeros(N_BASE_JOINTS), np.ones(N_JOINTS - N_BASE_JOINTS)]
 
     def __call__(
-        self, pose: AnalyticPose, ref: Reference, q: np.ndarray, qd: np.ndarray
+        self, pose: AnalyticPose, ref: Reference, q: np.ndarray, qd: np.ndarray,
+        *, backend: str = "numba",
     ) -> ClikTerms:
         n = self.n_robots
+        g = self.gains
+        if backend == "numba" and _clik_kernel is not None:
+            f = np.ascontiguousarray
+            *out, ok = _clik_kernel(
+                f(pose.x), f(pose.x_dot), f(pose.jacobian), f(pose.jdqd), f(q, dtype=float),
+                f(qd, dtype=float), self.j_sigma, self.j_sigma_inv, f(ref.sigma),
+                f(ref.velocity), f(ref.acc_drift), f(ref.acc_gain), float(g.k_d),
+                float(g.k_p), float(g.k_null_d), float(g.k_null_p), self.posture, self._arm)
+            if ok:
+                return ClikTerms(*out)
+        elif backend != "numpy":
+            raise ConfigurationError(f"backend must be 'numba' or 'numpy', got {backend!r}")
         sigma = self.j_sigma @ pose.x.reshape(-1)
         error = ref.sigma - sigma
         error_dot = ref.velocity - self.j_sigma @ pose.x_dot.reshape(-1)
-        g = self.gains
         xdd_drift = self.j_sigma_inv @ (ref.acc_drift + g.k_d * error_dot + g.k_p * error)
         xdd_gain = self.j_sigma_inv @ ref.acc_gain
         j_pinv = np.linalg.pinv(pose.jacobian)

@@ -21,6 +21,11 @@ import numpy as np
 
 from hri_envs.errors import ConfigurationError
 
+try:  # the compiled pose (numba is a runtime dependency; numpy is the reference)
+    from hri_envs.clik_kernel import pose_kernel as _pose_kernel
+except ImportError:  # pragma: no cover - numba missing: the numpy reference
+    _pose_kernel = None
+
 POSE_DIM = 6
 # Quintic rest-to-rest profile s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 and its derivatives.
 _QUINTIC = np.array([0.0, 0.0, 0.0, 10.0, -15.0, 6.0])
@@ -102,11 +107,21 @@ def analytic_pose(
     ee_jdqd: np.ndarray,
     qd: np.ndarray,
     rot_ref: np.ndarray,
+    *,
+    backend: str = "numba",
 ) -> AnalyticPose:
     """Map geometric EE kinematics to x = [p; phi] (the analytic Jacobian, eq. 2).
 
     phi_dot = T^-1 R_ref^T omega and phi_ddot = T^-1 (R_ref^T omega_dot - T_dot phi_dot).
+    ``backend="numba"`` (the default) runs hri_envs.clik_kernel.pose_kernel, "numpy" the
+    array code below (the reference).
     """
+    if backend == "numba" and _pose_kernel is not None:
+        args = (np.ascontiguousarray(a, dtype=float)
+                for a in (ee_pos, ee_rot, ee_jacobian, ee_jdqd, qd, rot_ref))
+        return AnalyticPose(*_pose_kernel(*args))
+    if backend not in ("numba", "numpy"):
+        raise ConfigurationError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     rel = np.einsum("nji,njk->nik", rot_ref, ee_rot)
     phi = euler_zyx(rel)
     t_inv = np.linalg.inv(euler_rate_map(phi))

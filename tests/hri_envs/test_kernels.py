@@ -98,3 +98,50 @@ def test_velocity_human_pose_is_the_compiled_one():
         human.step(0.01)
         state = human.state()
         assert state.positions.shape == (15, 3) and np.isfinite(state.accelerations).all()
+
+
+def test_compiled_analytic_pose_and_clik_match_numpy():
+    from hri_envs.core import TransportCore
+    from hri_envs.task import analytic_pose, scaled_reference
+
+    core = TransportCore(human="none")
+    try:
+        rng = np.random.default_rng(6)
+        for _ in range(200):
+            q = core.q0 + rng.normal(0.0, 0.3, core.q0.shape)
+            qd = rng.normal(0.0, 1.0, core.q0.shape)
+            kin = forward_kinematics(q, qd)
+            args = (kin.ee_pos, kin.ee_rot, kin.ee_jacobian, kin.ee_jdqd, qd, core.rot_ref)
+            new, ref = analytic_pose(*args), analytic_pose(*args, backend="numpy")
+            for name in ("x", "x_dot", "jacobian", "jdqd"):
+                a, b = getattr(new, name), getattr(ref, name)
+                assert np.abs(a - b).max() <= RTOL * np.abs(b).max(), name
+            scaled = scaled_reference(core.trajectory, rng.uniform(0.0, 60.0), rng.uniform())
+            # J^+ by Cholesky vs SVD: ~cond(J)^2 x 1e-16
+            t_new, t_ref = core.clik(ref, scaled, q, qd), core.clik(ref, scaled, q, qd,
+                                                                    backend="numpy")
+            for name in ("a", "b", "sigma", "error", "error_dot"):
+                a, b = getattr(t_new, name), getattr(t_ref, name)
+                assert np.abs(a - b).max() <= 1e-10 * (np.abs(b).max() + 1e-12), name
+    finally:
+        core.close()
+
+
+def test_clik_on_a_singular_jacobian_falls_back_to_numpy():
+    from hri_envs.core import TransportCore
+    from hri_envs.task import AnalyticPose, scaled_reference
+
+    core = TransportCore(human="none")
+    try:
+        q, qd = core.q0, np.zeros_like(core.q0)
+        kin = forward_kinematics(q, qd)
+        jac = kin.ee_jacobian.copy()
+        jac[0, 5] = jac[0, 4]  # two equal rows: rank 5
+        pose = AnalyticPose(np.zeros((3, 6)), np.zeros((3, 6)), jac, np.zeros((3, 6)))
+        scaled = scaled_reference(core.trajectory, 1.0, 1.0)
+        new = core.clik(pose, scaled, q, qd)
+        ref = core.clik(pose, scaled, q, qd, backend="numpy")
+        np.testing.assert_array_equal(new.a, ref.a)
+        np.testing.assert_array_equal(new.b, ref.b)
+    finally:
+        core.close()
