@@ -404,9 +404,9 @@ class BulletWorld:
         self, index: int, position: np.ndarray, quaternion: Sequence[float] = (0, 0, 0, 1)
     ) -> None:
         """Place load ``index``; loads are kinematic: their weight is not simulated."""
-        self._bc.resetBasePositionAndOrientation(
-            self.loads[index], np.asarray(position, dtype=float), quaternion
-        )
+        pybullet.resetBasePositionAndOrientation(
+            self.loads[index], np.asarray(position, dtype=float).tolist(), quaternion,
+            physicsClientId=self._cid)
 
     def min_human_robot_distance(
         self, robots: Sequence[int] | None = None, *,
