@@ -336,28 +336,44 @@ class BulletWorld:
             raise ConfigurationError(f"n_steps must be >= 1, got {n_steps}")
         if self.fidelity == "ideal":
             return self._ideal_period(qdd_ref, n_steps)
-        saturated = np.zeros((self.n_robots, 8), dtype=int)
+        # Plain floats per physics step: the same IEEE operations as the array form
+        # tau = ID(q, qd, qdd_ref) + F qd, clip, applied = clip - F qd, without ~10 numpy
+        # calls on 24 numbers per step.
         q, qd = self.joint_state()
         qd_start = qd
-        tau_max, tau_min, friction = self.tau_max, -self.tau_max, self.friction
+        refs, friction = qdd_ref.tolist(), self.friction.tolist()
+        tau_max = self.tau_max.tolist()
+        tau_min = [-t for t in tau_max]
+        get, inv = pybullet.getJointStates, pybullet.calculateInverseDynamics
         motor, step, cid = pybullet.setJointMotorControlArray, pybullet.stepSimulation, self._cid
-        torque_mode, idx = pybullet.TORQUE_CONTROL, self.joint_indices
-        tau = np.zeros((self.n_robots, 8))
+        torque_mode, idx, joints = pybullet.TORQUE_CONTROL, self.joint_indices, range(8)
+        saturated = [[0] * 8 for _ in self.robots]
+        torques = [[0.0] * 8 for _ in self.robots]
+        q_rows, qd_rows = q.tolist(), qd.tolist()
         for k in range(n_steps):
-            if k:
-                q, qd = self._read_state()
-            tau = self._inverse_dynamics(q, qd, qdd_ref)
-            clipped = np.clip(tau, tau_min, tau_max)
-            saturated += np.abs(clipped - tau) > 0.0
-            tau = clipped
-            applied = tau - friction * qd
-            for body, tau_i in zip(self.robots, applied.tolist()):
-                motor(body, idx, torque_mode, forces=tau_i, physicsClientId=cid)
+            for i, body in enumerate(self.robots):
+                if k:
+                    states = get(body, idx, physicsClientId=cid)
+                    q_i, qd_i = [s[0] for s in states], [s[1] for s in states]
+                else:
+                    q_i, qd_i = q_rows[i], qd_rows[i]
+                tau = inv(body, q_i, qd_i, refs[i], physicsClientId=cid)
+                sat, out, applied = saturated[i], torques[i], [0.0] * 8
+                for j in joints:
+                    felt = friction[j] * qd_i[j]
+                    t = tau[j] + felt
+                    c = min(max(t, tau_min[j]), tau_max[j])
+                    if c != t:
+                        sat[j] += 1
+                    out[j] = c
+                    applied[j] = c - felt
+                motor(body, idx, torque_mode, forces=applied, physicsClientId=cid)
             step(physicsClientId=cid)
         self._dynamics = {}
         self._state = self._read_state()
         qdd_measured = (self._state[1] - qd_start) / (n_steps * self.dt)
-        return InnerLoopReport(torques=tau, saturated=saturated, qdd_measured=qdd_measured)
+        return InnerLoopReport(torques=np.array(torques), saturated=np.array(saturated),
+                               qdd_measured=qdd_measured)
 
     def _ideal_period(self, qdd_ref: np.ndarray, n_steps: int) -> InnerLoopReport:
         """One control period with ideal actuators: exact integration of the acceleration
