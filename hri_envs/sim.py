@@ -61,8 +61,10 @@ HUMAN_RGBA = (0.95, 0.55, 0.2, 1.0)
 # Where bodies wait when not in the scene (below the floor, far from every query).
 HIDDEN_POSITION = (0.0, 0.0, -50.0)
 # Slack (m) of the lower bound on a (bone, link) distance that prunes the distance
-# queries: Bullet's collision margins (<= 0.04 m) and the rounding of the link frames.
-DISTANCE_BOUND_SLACK = 0.1
+# queries: Bullet's collision margins and the rounding of the link frames (the largest
+# shortfall of a query below the bound's geometry measured over random contacts is
+# ~1e-3 m; tests/hri_envs/test_sim.py checks the pruned value against every query).
+DISTANCE_BOUND_SLACK = 0.05
 # "paper": computed torque at physics_hz; "ideal": ideal actuators (module docstring).
 FIDELITIES = ("paper", "ideal")
 
@@ -173,7 +175,7 @@ class BulletWorld:
         self._bone_half = np.array([0.5 * c.length for c in self.human_capsules])
         self._bone_radius = np.array([c.radius for c in self.human_capsules])
         self._bone_axes: tuple[np.ndarray, np.ndarray] | None = None  # (centres, z axes)
-        self._spheres = _link_spheres(self._urdf_path(), self._link_index)
+        self._hulls = _link_capsules(self._urdf_path(), self._link_index)
         self.loads = [self._add_load() for _ in range(n_loads)]
         for xy in (stations or {}).values():
             self._add_station_marker(xy)
@@ -436,10 +438,11 @@ class BulletWorld:
         With the robots' URDF link frames ``link_pos`` (N, 10, 3) and ``link_rot``
         (N, 10, 3, 3) (LINK_NAMES order, as hri_envs.kinematics gives them) the same
         value costs a few (bone, link) queries instead of every (bone, robot) one: a
-        pair's distance is at least that of the capsule's axis to the link's bounding
-        sphere, less both radii and DISTANCE_BOUND_SLACK, so the pairs are queried in
-        the order of that bound until the bound passes the best distance found (a
-        link query returns the very number of the whole-body query).
+        pair's distance is at least that between the capsule's axis and the axis of a
+        capsule holding the link's collision primitive (or its bounding sphere), less
+        both radii and DISTANCE_BOUND_SLACK, so the pairs are queried in the order of
+        that bound until the bound passes the best distance found (a link query returns
+        the very number of the whole-body query).
         """
         bodies = self.robots if robots is None else [self.robots[i] for i in robots]
         closest, cid = pybullet.getClosestPoints, self._cid
@@ -457,7 +460,7 @@ class BulletWorld:
                                       np.asarray(link_rot, dtype=float)[rows])
         flat = bound.ravel()
         order = np.argsort(flat, kind="stable")
-        n_k = len(self._spheres[0])
+        n_k = len(self._hulls[0])
         n_pairs = len(rows) * n_k
         best = np.inf
         for k, lb in zip(order.tolist(), flat[order].tolist(), strict=True):
@@ -466,31 +469,59 @@ class BulletWorld:
             bone, rest = divmod(k, n_pairs)
             robot, link = divmod(rest, n_k)
             pts = closest(self.human_bones[bone], self.robots[rows[robot]], MAX_DISTANCE_QUERY,
-                          linkIndexB=int(self._spheres[0][link]), physicsClientId=cid)
+                          linkIndexB=int(self._hulls[0][link]), physicsClientId=cid)
             if pts:
                 best = min(best, min(pt[8] for pt in pts))
         return float(best)
 
-    def _distance_bounds(self, link_pos: np.ndarray, link_rot: np.ndarray) -> np.ndarray:
+    def _distance_bounds(self, link_pos: np.ndarray, link_rot: np.ndarray,
+                         slack: float = DISTANCE_BOUND_SLACK) -> np.ndarray:
         """Lower bounds (bones, robots, links) on the (bone, link) surface distances."""
-        _, frame, local, radius = self._spheres
-        mid, axis = self._bone_axes
+        _, frame, centre, axis, half, radius = self._hulls
+        mid, bone_axis = self._bone_axes
         if _distance_bounds_kernel is not None:
             return _distance_bounds_kernel(
-                np.ascontiguousarray(link_pos), np.ascontiguousarray(link_rot), frame, local,
-                radius, mid, axis, self._bone_half, self._bone_radius, DISTANCE_BOUND_SLACK)
-        return self._distance_bounds_numpy(link_pos, link_rot)
+                np.ascontiguousarray(link_pos), np.ascontiguousarray(link_rot), frame, centre,
+                axis, half, radius, mid, bone_axis, self._bone_half, self._bone_radius, slack)
+        return self._distance_bounds_numpy(link_pos, link_rot, slack)
 
-    def _distance_bounds_numpy(self, link_pos: np.ndarray, link_rot: np.ndarray) -> np.ndarray:
-        """The reference form of _distance_bounds."""
-        _, frame, local, radius = self._spheres
-        centre = link_pos[:, frame] + np.einsum("nkab,kb->nka", link_rot[:, frame], local)
-        mid, axis = self._bone_axes
-        rel = centre[None] - mid[:, None, None]  # (B, N, K, 3)
-        along = np.einsum("bnka,ba->bnk", rel, axis)
-        np.clip(along, -self._bone_half[:, None, None], self._bone_half[:, None, None], out=along)
-        gap = np.linalg.norm(rel - along[..., None] * axis[:, None, None], axis=-1)
-        return gap - (self._bone_radius[:, None, None] + radius + DISTANCE_BOUND_SLACK)
+    def _distance_bounds_numpy(self, link_pos: np.ndarray, link_rot: np.ndarray,
+                               slack: float = DISTANCE_BOUND_SLACK) -> np.ndarray:
+        """The reference form of _distance_bounds (segment distances as arrays)."""
+        _, frame, centre, axis, half, radius = self._hulls
+        rot = link_rot[:, frame]
+        w = np.einsum("nkab,kb->nka", rot, axis) * half[:, None]
+        p2 = (link_pos[:, frame] + np.einsum("nkab,kb->nka", rot, centre) - w)[None]
+        d2 = (2.0 * w)[None]
+        mid, bone_axis = self._bone_axes
+        hb = (self._bone_half[:, None] * bone_axis)[:, None, None]
+        p1, d1 = mid[:, None, None] - hb, 2.0 * hb
+        r = p1 - p2
+        dot = lambda x, y: np.einsum("...a,...a->...", x, y)  # noqa: E731
+        a, e, f, c, b = dot(d1, d1), dot(d2, d2), dot(d2, r), dot(d1, r), dot(d1, d2)
+        a, e, c, b = np.broadcast_arrays(a, e, c, b)
+        eps = 1e-18
+        with np.errstate(divide="ignore", invalid="ignore"):
+            denom = a * e - b * b
+            s = np.where(denom > 0.0, np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
+            t = (b * s + f) / e
+            s = np.where(t < 0.0, np.clip(-c / a, 0.0, 1.0),
+                         np.where(t > 1.0, np.clip((b - c) / a, 0.0, 1.0), s))
+            t = np.clip(t, 0.0, 1.0)
+            # degenerate segments (points)
+            s = np.where(e <= eps, np.clip(-c / a, 0.0, 1.0), s)
+            t = np.where(e <= eps, 0.0, t)
+            t = np.where(a <= eps, np.clip(f / e, 0.0, 1.0), t)
+            s = np.where(a <= eps, 0.0, s)
+            both = (a <= eps) & (e <= eps)
+            s, t = np.where(both, 0.0, s), np.where(both, 0.0, t)
+        gap = np.linalg.norm(r + s[..., None] * d1 - t[..., None] * d2, axis=-1)
+        # the bounding sphere (centre, hypot(half, radius)) is tighter off the ends
+        rel = p2 + 0.5 * d2 - p1
+        along = np.clip(dot(rel, d1) / np.maximum(a, eps), 0.0, 1.0)
+        to_centre = np.linalg.norm(rel - along[..., None] * d1, axis=-1)
+        bound = np.maximum(gap - radius, to_centre - np.hypot(half, radius))
+        return bound - (self._bone_radius[:, None, None] + slack)
 
     # ------------------------------------------------------------------ rendering
     def render(self, camera: CameraSpec = CameraSpec()) -> np.ndarray:
@@ -532,30 +563,50 @@ class BulletWorld:
         return arr
 
 
-def _link_spheres(urdf, link_index: dict[str, int]) -> tuple[np.ndarray, ...]:
-    """Bounding spheres of the robot's collision primitives, from the URDF: PyBullet link
-    index, LINK_NAMES index of the link frame, centre in that frame (K, 3), radius (K,)."""
-    pb, frame, centre, radius = [], [], [], []
+def _link_capsules(urdf, link_index: dict[str, int]) -> tuple[np.ndarray, ...]:
+    """Capsules holding the robot's collision primitives, from the URDF: PyBullet link
+    index, LINK_NAMES index of the link frame, then in that frame the axis centre (K, 3),
+    unit axis (K, 3), half-length (K,) and radius (K,). A cylinder is its own capsule's
+    core; a box's capsule runs along its longest edge."""
+    pb, frame, centre, axis, half, radius = [], [], [], [], [], []
     for link in ET.fromstring(urdf.read_text()).iter("link"):
         for col in link.iter("collision"):
             origin = col.find("origin")
             xyz = [0.0, 0.0, 0.0] if origin is None else \
                 [float(v) for v in origin.get("xyz", "0 0 0").split()]
+            rpy = [0.0, 0.0, 0.0] if origin is None else \
+                [float(v) for v in origin.get("rpy", "0 0 0").split()]
             geom = col.find("geometry")
             box, cyl = geom.find("box"), geom.find("cylinder")
             if box is not None:
-                r = 0.5 * float(np.linalg.norm([float(v) for v in box.get("size").split()]))
+                size = np.array([float(v) for v in box.get("size").split()])
+                k = int(np.argmax(size))
+                local_axis = np.eye(3)[k]
+                h = 0.5 * size[k]
+                r = 0.5 * float(np.linalg.norm(np.delete(size, k)))
             elif cyl is not None:
-                r = float(np.hypot(float(cyl.get("radius")), 0.5 * float(cyl.get("length"))))
+                local_axis = np.array([0.0, 0.0, 1.0])
+                h, r = 0.5 * float(cyl.get("length")), float(cyl.get("radius"))
             else:
                 raise ConfigurationError(f"unsupported collision geometry in link "
                                          f"{link.get('name')!r} of the robot URDF")
             pb.append(link_index[link.get("name")])
             frame.append(LINK_NAMES.index(link.get("name")))
             centre.append(xyz)
+            axis.append(_rpy_matrix(rpy) @ local_axis)
+            half.append(h)
             radius.append(r)
     return (np.array(pb, dtype=int), np.array(frame, dtype=int), np.array(centre, dtype=float),
+            np.array(axis, dtype=float), np.array(half, dtype=float),
             np.array(radius, dtype=float))
+
+
+def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
+    """URDF origin rotation: Rz(yaw) Ry(pitch) Rx(roll)."""
+    (cr, cp, cy), (sr, sp, sy) = np.cos(rpy), np.sin(rpy)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
 
 
 def _display_available() -> bool:

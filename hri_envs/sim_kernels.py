@@ -40,31 +40,81 @@ def capsule_poses(points, bone_i, bone_j):
     return centres, quats, axes
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _clamp01(x):
+    return min(max(x, 0.0), 1.0)
+
+
 @njit(cache=True, nogil=True)
-def distance_bounds(link_pos, link_rot, frame, local, radius, mid, axis, half, bone_radius,
-                    slack):
-    """Lower bounds (B, R, K) on the (bone, robot link) surface distances: the capsule
-    axis to the link's bounding sphere, less both radii and the slack."""
+def segment_distance(p1x, p1y, p1z, d1x, d1y, d1z, p2x, p2y, p2z, d2x, d2y, d2z):
+    """Distance between the segments p1 + s d1 and p2 + t d2, s, t in [0, 1] (Ericson,
+    Real-Time Collision Detection, 5.1.9)."""
+    rx, ry, rz = p1x - p2x, p1y - p2y, p1z - p2z
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
+    eps = 1e-18
+    if a <= eps and e <= eps:
+        s = t = 0.0
+    elif a <= eps:
+        s, t = 0.0, _clamp01(f / e)
+    else:
+        c = d1x * rx + d1y * ry + d1z * rz
+        if e <= eps:
+            s, t = _clamp01(-c / a), 0.0
+        else:
+            b = d1x * d2x + d1y * d2y + d1z * d2z
+            denom = a * e - b * b
+            s = _clamp01((b * f - c * e) / denom) if denom > 0.0 else 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                s, t = _clamp01(-c / a), 0.0
+            elif t > 1.0:
+                s, t = _clamp01((b - c) / a), 1.0
+    gx = rx + s * d1x - t * d2x
+    gy = ry + s * d1y - t * d2y
+    gz = rz + s * d1z - t * d2z
+    return math.sqrt(gx * gx + gy * gy + gz * gz)
+
+
+@njit(cache=True, nogil=True)
+def distance_bounds(link_pos, link_rot, frame, centre, axis, half, radius, mid, bone_axis,
+                    bone_half, bone_radius, slack):
+    """Lower bounds (B, R, K) on the (bone, robot link) surface distances: the distance
+    between the capsule's axis and the axis of a capsule that holds the link's collision
+    primitive less its radius, or to the primitive's bounding sphere less its radius,
+    whichever is larger, less the bone's radius and the slack."""
     n_b, n_r, n_k = mid.shape[0], link_pos.shape[0], frame.shape[0]
     out = np.empty((n_b, n_r, n_k))
-    centre = np.empty((n_r, n_k, 3))
+    start = np.empty((n_r, n_k, 3))  # the link capsules' axes: start + (0..1) * span
+    span = np.empty((n_r, n_k, 3))
     for r in range(n_r):
         for k in range(n_k):
             f = frame[k]
             for c in range(3):
-                centre[r, k, c] = link_pos[r, f, c] + (
-                    link_rot[r, f, c, 0] * local[k, 0] + link_rot[r, f, c, 1] * local[k, 1]
-                    + link_rot[r, f, c, 2] * local[k, 2])
+                o = link_pos[r, f, c] + (link_rot[r, f, c, 0] * centre[k, 0]
+                                         + link_rot[r, f, c, 1] * centre[k, 1]
+                                         + link_rot[r, f, c, 2] * centre[k, 2])
+                w = (link_rot[r, f, c, 0] * axis[k, 0] + link_rot[r, f, c, 1] * axis[k, 1]
+                     + link_rot[r, f, c, 2] * axis[k, 2]) * half[k]
+                start[r, k, c] = o - w
+                span[r, k, c] = 2.0 * w
     for b in range(n_b):
+        hb = bone_half[b]
+        p1x, p1y, p1z = mid[b, 0] - hb * bone_axis[b, 0], mid[b, 1] - hb * bone_axis[b, 1], \
+            mid[b, 2] - hb * bone_axis[b, 2]
+        d1x, d1y, d1z = 2.0 * hb * bone_axis[b, 0], 2.0 * hb * bone_axis[b, 1], \
+            2.0 * hb * bone_axis[b, 2]
         for r in range(n_r):
             for k in range(n_k):
-                rx = centre[r, k, 0] - mid[b, 0]
-                ry = centre[r, k, 1] - mid[b, 1]
-                rz = centre[r, k, 2] - mid[b, 2]
-                along = rx * axis[b, 0] + ry * axis[b, 1] + rz * axis[b, 2]
-                along = min(max(along, -half[b]), half[b])
-                gx, gy, gz = rx - along * axis[b, 0], ry - along * axis[b, 1], \
-                    rz - along * axis[b, 2]
-                out[b, r, k] = math.sqrt(gx * gx + gy * gy + gz * gz) - (
-                    bone_radius[b] + radius[k] + slack)
+                gap = segment_distance(p1x, p1y, p1z, d1x, d1y, d1z,
+                                       start[r, k, 0], start[r, k, 1], start[r, k, 2],
+                                       span[r, k, 0], span[r, k, 1], span[r, k, 2])
+                # the bounding sphere (centre, hypot(half, radius)) is tighter off the ends
+                to_centre = segment_distance(
+                    p1x, p1y, p1z, d1x, d1y, d1z, start[r, k, 0] + 0.5 * span[r, k, 0],
+                    start[r, k, 1] + 0.5 * span[r, k, 1], start[r, k, 2] + 0.5 * span[r, k, 2],
+                    0.0, 0.0, 0.0)
+                out[b, r, k] = max(gap - radius[k], to_centre - math.hypot(half[k], radius[k])) \
+                    - (bone_radius[b] + slack)
     return out

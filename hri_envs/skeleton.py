@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -237,9 +236,23 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("...i,...i->...", a, b)[..., None]
 
 
-@lru_cache(maxsize=8)
+_KERNEL_BODIES: dict[int, tuple[HumanBody, tuple]] = {}
+
+
 def _kernel_body(body: HumanBody) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The body's parameters, y offsets and z offsets as pose_kernel takes them."""
+    """The body's parameters, y offsets and z offsets as pose_kernel takes them; kept
+    per body object (hashing the 30-field dataclass costs more than the pose)."""
+    hit = _KERNEL_BODIES.get(id(body))
+    if hit is not None and hit[0] is body:
+        return hit[1]
+    if len(_KERNEL_BODIES) > 16:
+        _KERNEL_BODIES.clear()
+    out = _kernel_tables(body)
+    _KERNEL_BODIES[id(body)] = (body, out)
+    return out
+
+
+def _kernel_tables(body: HumanBody) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     neck = body.pelvis_to_torso + body.torso_to_neck
     shoulder = neck - body.shoulder_drop
     prm = np.array([
