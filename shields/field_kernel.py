@@ -10,9 +10,10 @@ this one is arithmetic only. Sums run in another order than numpy's, and the pai
 coefficients are formed from differences (r0 = p0 - po) rather than expanded dot
 products, so the two agree to rounding (~1e-13 relative), not bit for bit.
 
-Per node one expm1 gives sinh and cosh (accurate at tiny tau too, where a short
-segment puts every node; an interior chunk, of full width, scales a table of
-exp(+-x_n width / 2) instead, one exp per chunk) and one exp gives tanh.
+sinh and cosh at a chunk's nodes come from the addition formulas: one expm1 for the
+chunk's centre, and for the offsets a table (an interior chunk, of full width) or one
+expm1 per pair of symmetric nodes (expm1 keeps sinh accurate at tiny tau, where a short
+segment puts every node); one exp per node gives tanh.
 Compiled on first use with numba (cache=True: later processes load it from
 __pycache__); see README, Performance.
 """
@@ -42,10 +43,10 @@ def _exp_tanh(x: float) -> float:
 # the chunk weight): f ch, ddot ch, then the moments of m sech^2 (s^0, s^1, s^2), of
 # m sech^2 ddot^2 and, for slow chunks, of c2 (s^0, s^1, s^2).
 @njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
-def _nodes_fast(ep, em, sh, wn, b, s_star, h, rho0, rho1, rho2):
+def _nodes_fast(chs, sh, wn, b, s_star, h, rho0, rho1, rho2):
     sf = srate = sm0 = sm1 = sm2 = slast = 0.0
-    for n in range(ep.shape[0]):
-        ch = 0.5 * (ep[n] + em[n])
+    for n in range(sh.shape[0]):
+        ch = chs[n]
         s = sh[n] * b + s_star
         d = ch * h
         ddot = ((s * rho2 + rho1) * s + rho0) / d
@@ -62,10 +63,10 @@ def _nodes_fast(ep, em, sh, wn, b, s_star, h, rho0, rho1, rho2):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
-def _nodes_still(ep, em, sh, wn, b, s_star, h, rho0, rho1, rho2, f_min):
+def _nodes_still(chs, sh, wn, b, s_star, h, rho0, rho1, rho2, f_min):
     sf = srate = 0.0
-    for n in range(ep.shape[0]):
-        ch = 0.5 * (ep[n] + em[n])
+    for n in range(sh.shape[0]):
+        ch = chs[n]
         s = sh[n] * b + s_star
         d = ch * h
         ddot = ((s * rho2 + rho1) * s + rho0) / d
@@ -75,10 +76,10 @@ def _nodes_still(ep, em, sh, wn, b, s_star, h, rho0, rho1, rho2, f_min):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
-def _nodes_slow(ep, em, sh, wn, b, s_star, h, rho0, rho1, rho2, f_min, vvc0, vvc1, vvc2):
+def _nodes_slow(chs, sh, wn, b, s_star, h, rho0, rho1, rho2, f_min, vvc0, vvc1, vvc2):
     sf = srate = sm0 = sm1 = sm2 = slast = sc0 = sc1 = sc2 = 0.0
-    for n in range(ep.shape[0]):
-        ch = 0.5 * (ep[n] + em[n])
+    for n in range(sh.shape[0]):
+        ch = chs[n]
         s = sh[n] * b + s_star
         d = ch * h
         ddot = ((s * rho2 + rho1) * s + rho0) / d
@@ -127,17 +128,17 @@ def field_kernel(seg, hum, m_h, f_min, gated, x, wgt, width, grading,
     e0 = np.empty(n_n)
     e1 = np.empty(n_n)
     wn = np.empty(n_n)
-    exp_full = np.empty(n_n)  # exp of a full chunk's node offsets from its centre
-    exp_full_inv = np.empty(n_n)
-    ep_buf = np.empty(n_n)  # exp(tau), exp(-tau), sinh(tau) at a chunk's nodes
-    em_buf = np.empty(n_n)
-    sh_buf = np.empty(n_n)
+    sh_full = np.empty(n_n)  # sinh, cosh of a full chunk's node offsets from its centre
+    ch_full = np.empty(n_n)
+    sh_buf = np.empty(n_n)  # sinh(tau), cosh(tau) at a chunk's nodes
+    ch_buf = np.empty(n_n)
+    n_half = n_n // 2
     for n in range(n_n):
         e0[n] = 0.5 * width * (1.0 - x[n])
         e1[n] = 0.5 * width * (1.0 + x[n])
         wn[n] = wgt[n] * (0.5 * width / n_o)
-        exp_full[n] = math.exp(0.5 * width * x[n])
-        exp_full_inv[n] = math.exp(-0.5 * width * x[n])
+        sh_full[n] = math.sinh(0.5 * width * x[n])
+        ch_full[n] = math.cosh(0.5 * width * x[n])
     n_g = grading.shape[0]
     breaks = np.empty(N_BREAKS)
     s_lo = np.empty(N_BREAKS - 1)
@@ -231,32 +232,44 @@ def field_kernel(seg, hum, m_h, f_min, gated, x, wgt, width, grading,
                     for ci in range(n_ch):
                         lo = max(ua, cell_a - 0.5 + ci)
                         hi = min(ub, cell_a + 0.5 + ci)
-                        # exp(tau) at the nodes: a full chunk scales a table
+                        # sinh, cosh at tau = centre + offset: the addition formulas, with
+                        # the offsets' from a table (a full chunk) or from expm1 for half
+                        # the nodes (the rule is symmetric); expm1 keeps sinh accurate at
+                        # tiny tau, where a short segment puts every node
+                        e_c = math.expm1(0.5 * width * (lo + hi))
+                        i_c = 1.0 / (1.0 + e_c)
+                        s_c = 0.5 * e_c * (1.0 + i_c)
+                        c_c = 0.5 * ((1.0 + e_c) + i_c)
                         if lo == cell_a - 0.5 + ci and hi == cell_a + 0.5 + ci:
-                            ec = math.exp(0.5 * width * (lo + hi))
-                            eci = 1.0 / ec
                             for n in range(n_n):
-                                ep_buf[n] = ec * exp_full[n]
-                                em_buf[n] = eci * exp_full_inv[n]
-                                sh_buf[n] = 0.5 * (ep_buf[n] - em_buf[n])
-                        else:  # expm1: sinh stays accurate at tiny tau (short segments)
-                            for n in range(n_n):
-                                big = math.expm1(e0[n] * lo + e1[n] * hi)
-                                inv = 1.0 / (1.0 + big)
-                                ep_buf[n] = 1.0 + big
-                                em_buf[n] = inv
-                                sh_buf[n] = 0.5 * big * (1.0 + inv)  # (e - 1/e) / 2
+                                sh_buf[n] = s_c * ch_full[n] + c_c * sh_full[n]
+                                ch_buf[n] = c_c * ch_full[n] + s_c * sh_full[n]
+                        else:
+                            hw = 0.5 * width * (hi - lo)
+                            for n in range(n_half):
+                                e_d = math.expm1(hw * x[n])
+                                i_d = 1.0 / (1.0 + e_d)
+                                sh_d = 0.5 * e_d * (1.0 + i_d)
+                                ch_d = 0.5 * ((1.0 + e_d) + i_d)
+                                sh_buf[n] = s_c * ch_d + c_c * sh_d
+                                ch_buf[n] = c_c * ch_d + s_c * sh_d
+                                m = n_n - 1 - n
+                                sh_buf[m] = s_c * ch_d - c_c * sh_d
+                                ch_buf[m] = c_c * ch_d - s_c * sh_d
+                            if n_n % 2:
+                                sh_buf[n_half] = s_c
+                                ch_buf[n_half] = c_c
                         if kd == 2:
                             sf, srate, sm0, sm1, sm2, slast = _nodes_fast(
-                                ep_buf, em_buf, sh_buf, wn, b, s_star, h, rho0, rho1, rho2)
+                                ch_buf, sh_buf, wn, b, s_star, h, rho0, rho1, rho2)
                             sc0 = sc1 = sc2 = 0.0
                         elif kd == 0:
-                            sf, srate = _nodes_still(ep_buf, em_buf, sh_buf, wn, b, s_star, h,
+                            sf, srate = _nodes_still(ch_buf, sh_buf, wn, b, s_star, h,
                                                      rho0, rho1, rho2, f_min)
                             sm0 = sm1 = sm2 = slast = sc0 = sc1 = sc2 = 0.0
                         else:
                             sf, srate, sm0, sm1, sm2, slast, sc0, sc1, sc2 = _nodes_slow(
-                                ep_buf, em_buf, sh_buf, wn, b, s_star, h, rho0, rho1, rho2, f_min,
+                                ch_buf, sh_buf, wn, b, s_star, h, rho0, rho1, rho2, f_min,
                                 vvc0, vvc1, vvc2)
                         n_nodes += n_n
                         wt = (hi - lo) * b  # ds = b cosh(tau) dtau
