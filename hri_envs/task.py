@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -28,7 +29,6 @@ except ImportError:  # pragma: no cover - numba missing: the numpy reference
 
 POSE_DIM = 6
 # Quintic rest-to-rest profile s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 and its derivatives.
-_QUINTIC = np.array([0.0, 0.0, 0.0, 10.0, -15.0, 6.0])
 
 
 def task_jacobian(n_robots: int) -> np.ndarray:
@@ -190,13 +190,14 @@ class NominalTrajectory:
             here = target
         self._start = np.array(starts)
         self._end = np.array(ends)
+        self._start_list, self._end_list = list(map(float, starts)), list(map(float, ends))
         self._origin = np.array(origins)
         self._delta = np.array(targets) - self._origin
         self.duration = t
 
     def leg_at(self, t: float) -> int:
         """Index of the move under way or last finished at time t (-1 before the first)."""
-        return int(np.searchsorted(self._start, t, side="right")) - 1
+        return bisect_right(self._start_list, float(t)) - 1
 
     def carrying(self, t: float) -> bool:
         k = self.leg_at(t)
@@ -208,12 +209,16 @@ class NominalTrajectory:
         if k < 0:
             zero = np.zeros(3)
             return self.sigma_start[:3].copy(), zero, zero.copy()
-        dur = self._end[k] - self._start[k]
-        tau = float(np.clip((t - self._start[k]) / dur, 0.0, 1.0))
-        powers = tau ** np.arange(6)
-        s = _QUINTIC @ powers
-        ds = (_QUINTIC[1:] * np.arange(1, 6)) @ powers[:5] / dur
-        dds = (_QUINTIC[2:] * np.arange(2, 6) * np.arange(1, 5)) @ powers[:4] / dur**2
+        start, end = self._start_list[k], self._end_list[k]
+        dur = end - start
+        tau = min(max((t - start) / dur, 0.0), 1.0)
+        # the quintic 10 tau^3 - 15 tau^4 + 6 tau^5 and its derivatives, in plain floats
+        # (a dozen numpy calls on 0-d arrays cost more than the arithmetic)
+        t2 = tau * tau
+        t3 = t2 * tau
+        s = t3 * (10.0 + tau * (-15.0 + 6.0 * tau))
+        ds = t2 * (30.0 + tau * (-60.0 + 30.0 * tau)) / dur
+        dds = tau * (60.0 + tau * (-180.0 + 120.0 * tau)) / dur**2
         if tau >= 1.0:
             ds = dds = 0.0
         d = self._delta[k]
