@@ -20,7 +20,7 @@ TCP = 9  # LINK_NAMES index of the tool (the TCP)
 PLATFORM = 2
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _cross(a0, a1, a2, b0, b1, b2):
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
