@@ -272,7 +272,9 @@ def evaluate_fields(
     ``variants``: (human_v, human_a, gated) each, e.g. the real human, the human frozen
     (zero velocity and acceleration) and the ungated field with the human frozen, the
     three fields a shield tick needs. Each result equals evaluate_field's with the same
-    arguments; the segments are validated and laid out once.
+    arguments; the segments are validated and laid out once, and a gated and an ungated
+    variant of the same human are computed once when no robot point is slower than m_h
+    (then the gate changes nothing).
     """
     prm = _params(m_h, f_min, nodes, chunk_width)
     if backend != "numba" or _field_kernel is None:
@@ -281,8 +283,26 @@ def evaluate_fields(
                                backend=backend) for v, a, g in variants]
     arrays = (seg_p0, seg_p1, seg_v0, seg_v1)
     seg = _segment_rows(*arrays)
-    return [_compiled(seg, arrays, _human_rows(human_p, v, a), prm, bool(g))
-            for v, a, g in variants]
+    out: list[FieldEvaluation] = []
+    done: list[tuple[object, object, bool, FieldEvaluation, bool]] = []
+    for v, a, g in variants:
+        g = bool(g)
+        # the gated and the ungated field of the same human are one computation when no
+        # robot point is slower than m_h (the kernel reports whether any segment was cut)
+        hit = next((ev for v2, a2, g2, ev, cut in done if g2 != g and not cut
+                    and _same(v, v2) and _same(a, a2)), None)
+        if hit is None:
+            rows = _human_rows(human_p, v, a)
+            ev, cut = _compiled(seg, arrays, rows, prm, g, with_cut=True)
+            done.append((v, a, g, ev, cut))
+            hit = ev
+        out.append(hit)
+    return out
+
+
+def _same(a: object, b: object) -> bool:
+    return a is b or (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)
+                      and a.shape == b.shape and np.array_equal(a, b))
 
 
 def _segment_rows(p0, p1, v0, v1) -> np.ndarray:
@@ -318,15 +338,17 @@ def _kernel_rule(nodes: int, width: float) -> tuple[np.ndarray, ...]:
 
 
 def _compiled(seg: np.ndarray, seg_arrays: tuple, hum: np.ndarray, prm: FieldParams,
-              gated: bool) -> FieldEvaluation:
+              gated: bool, with_cut: bool = False):
     """evaluate_field through the compiled kernel, on rows from _segment_rows and
-    _human_rows."""
+    _human_rows; with_cut: also whether any segment was cut into speed pieces."""
     n_r, n_l = seg.shape[0], seg.shape[1]
     x, w, grading = _kernel_rule(prm.nodes, prm.chunk_width)
     per_robot, w_per_robot = np.empty(n_r), np.empty(n_r)
     weights = np.empty((2, n_r, n_l, 3))
+    counts = np.zeros(2, dtype=np.int64)
     n_nodes = _field_kernel(seg, hum, float(prm.m_h), float(prm.f_min), gated, x, w,
-                            float(prm.chunk_width), grading, per_robot, w_per_robot, weights)
+                            float(prm.chunk_width), grading, per_robot, w_per_robot, weights,
+                            counts)
     if n_nodes < 0:
         _check_finite(_SEG, seg_arrays)
         _check_finite(_HUM, tuple(hum[:, 3 * k: 3 * k + 3] for k in range(3)))
@@ -334,8 +356,9 @@ def _compiled(seg: np.ndarray, seg_arrays: tuple, hum: np.ndarray, prm: FieldPar
     w_total = math.fsum(w_per_robot.tolist())
     per_robot.flags.writeable = w_per_robot.flags.writeable = False
     weights.flags.writeable = False
-    return FieldEvaluation(value=value, per_robot=per_robot, W0=weights[0], W1=weights[1],
-                           w=w_total, w_per_robot=w_per_robot, params=prm, n_nodes=n_nodes)
+    ev = FieldEvaluation(value=value, per_robot=per_robot, W0=weights[0], W1=weights[1],
+                         w=w_total, w_per_robot=w_per_robot, params=prm, n_nodes=n_nodes)
+    return (ev, bool(counts[1])) if with_cut else ev
 
 
 # coef = _TO_ATOMS @ moments of (c2 then) c1 (s^0, s^1, s^2): the weights in W0, then W1,

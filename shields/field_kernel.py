@@ -105,12 +105,14 @@ def _nodes_slow(chs, sh, wn, b, s_star, h, rho0, rho1, rho2, f_min, vvc0, vvc1, 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def field_kernel(seg, hum, m_h, f_min, gated, x, wgt, width, grading,
-                 per_robot, w_per_robot, weights):
+                 per_robot, w_per_robot, weights, counts):
     """F-bar_i, w_i and the endpoint weights (W0, W1) of the affine rate.
 
     seg (N, L, 12): p0, p1, v0, v1; hum (n_o, 9): p, v, a. Writes per_robot (N,),
-    w_per_robot (N,), weights (2, N, L, 3); returns the node count, or -1 if an input
-    is not finite (the caller names it).
+    w_per_robot (N,), weights (2, N, L, 3) and counts (2,): the node count and the
+    number of segments cut into speed pieces (none: the gate changed nothing, the
+    result equals the ungated one); returns the node count, or -1 if an input is not
+    finite (the caller names it).
     """
     n_r, n_l, n_o, n_n = seg.shape[0], seg.shape[1], hum.shape[0], x.shape[0]
     for k in range(seg.size):
@@ -149,6 +151,7 @@ def field_kernel(seg, hum, m_h, f_min, gated, x, wgt, width, grading,
         for a in range(3):
             poc[j, a] = hum[j, a] - hum[0, a]  # centred on the first human point
     n_nodes = 0
+    n_cut = 0
     for r in range(n_r):
         f_r = 0.0
         w_r = 0.0
@@ -176,6 +179,7 @@ def field_kernel(seg, hum, m_h, f_min, gated, x, wgt, width, grading,
             n_pc = 1
             s_lo[0], s_hi[0], kind[0] = 0.0, 1.0, 2
             if gated and min(vv0, vv0 + v0dv, vv0 + vv1 + vv2) < m2:
+                n_cut += 1
                 top = max(vv0, vv0 + vv1 + vv2)
                 whole = 2 - (1 if top <= still2 else 0) - (1 if top == 0.0 else 0)
                 a = max(vv2, eps2)
@@ -312,6 +316,8 @@ def field_kernel(seg, hum, m_h, f_min, gated, x, wgt, width, grading,
             weights[1, r, seg_l, 2] = a1p * p0z + a1e * ez + a1v * v0z + a1d * dvz - q1z
         per_robot[r] = f_r
         w_per_robot[r] = w_r
+    counts[0] = n_nodes
+    counts[1] = n_cut
     return n_nodes
 
 
