@@ -9,6 +9,7 @@ layouts are documented in ``hri_envs.transport_env``.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -152,7 +153,13 @@ def team_observation(core: TransportCore) -> np.ndarray:
             np.clip(core.field_per_robot / f_min, *FIELD_CLIP),
         ]
     )
-    return np.clip(obs.astype(np.float32), *team_observation_bounds(core))
+    bounds = _BOUNDS.get(core)
+    if bounds is None:  # fixed per core (its limits and size): built once, not per step
+        bounds = _BOUNDS[core] = team_observation_bounds(core)
+    return np.clip(obs.astype(np.float32), *bounds)
+
+
+_BOUNDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def step_info(
