@@ -101,6 +101,8 @@ class Clik:
     ) -> ClikTerms:
         n = self.n_robots
         g = self.gains
+        if backend not in ("numba", "numpy"):
+            raise ConfigurationError(f"backend must be 'numba' or 'numpy', got {backend!r}")
         if backend == "numba" and _clik_kernel is not None:
             f = np.ascontiguousarray
             *out, ok = _clik_kernel(
@@ -110,8 +112,6 @@ class Clik:
                 float(g.k_p), float(g.k_null_d), float(g.k_null_p), self.posture, self._arm)
             if ok:
                 return ClikTerms(*out)
-        elif backend != "numpy":
-            raise ConfigurationError(f"backend must be 'numba' or 'numpy', got {backend!r}")
         sigma = self.j_sigma @ pose.x.reshape(-1)
         error = ref.sigma - sigma
         error_dot = ref.velocity - self.j_sigma @ pose.x_dot.reshape(-1)

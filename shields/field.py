@@ -33,7 +33,7 @@ they form a prefix of the chunk arrays; and scalar operands are 0-d arrays, beca
 numpy converts a Python float on every call.
 
 Backends: ``backend="numba"`` (the default) runs the same rule as one compiled loop
-(shields.field_kernel, ~10x faster: no array calls at all); ``backend="numpy"`` runs the
+(shields.field_kernel, ~3-4x faster: no array calls at all); ``backend="numpy"`` runs the
 vectorised reference above, which the tests hold the kernel to (~1e-13 relative). Without
 numba installed the default falls back to numpy. ``evaluate_fields`` evaluates several
 human variants (e.g. the human frozen, the ungated field) of one robot state in one call.

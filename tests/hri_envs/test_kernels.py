@@ -9,6 +9,7 @@ schedules, jittered ones, and random pelvis motions through rest.
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -143,5 +144,45 @@ def test_clik_on_a_singular_jacobian_falls_back_to_numpy():
         ref = core.clik(pose, scaled, q, qd, backend="numpy")
         np.testing.assert_array_equal(new.a, ref.a)
         np.testing.assert_array_equal(new.b, ref.b)
+    finally:
+        core.close()
+
+
+NO_NUMBA = """
+import sys
+sys.modules["numba"] = None  # as if numba were not installed
+import numpy as np
+from hri_envs.core import TransportCore
+import shields.field, hri_envs.kinematics, hri_envs.clik, hri_envs.skeleton, hri_envs.sim
+assert shields.field._field_kernel is None and hri_envs.kinematics._fk_kernel is None
+assert hri_envs.clik._clik_kernel is None and hri_envs.skeleton._pose_kernel is None
+core = TransportCore(fidelity="ideal")
+core.reset(np.random.default_rng(0))
+for _ in range(5):
+    record = core.tick(0.0, np.zeros((3, 8)))
+print(repr(record.safety_field), repr(record.min_distance), repr(float(core.q.sum())))
+"""
+
+
+def test_without_numba_the_numpy_references_run_the_env():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from hri_envs.core import TransportCore
+
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", NO_NUMBA], capture_output=True, text=True,
+                         cwd=root, check=True, env={**os.environ,
+                                                    "PYTHONPATH": str(root)})
+    field, distance, q_sum = (float(v) for v in out.stdout.split()[-3:])
+    core = TransportCore(fidelity="ideal")
+    try:
+        core.reset(np.random.default_rng(0))
+        for _ in range(5):
+            record = core.tick(0.0, np.zeros((3, 8)))
+        np.testing.assert_allclose(record.safety_field, field, rtol=1e-12)
+        np.testing.assert_allclose(record.min_distance, distance, rtol=1e-12)
+        np.testing.assert_allclose(float(core.q.sum()), q_sum, rtol=1e-12)
     finally:
         core.close()
