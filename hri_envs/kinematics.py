@@ -325,7 +325,9 @@ def inverse_kinematics(
     q = np.clip(q, limits.q_min, limits.q_max)
     err = np.full(n, np.inf)
     for _ in range(max_iter):
-        kin = forward_kinematics(q, None, geometry)
+        # the numpy reference: a setup-time solve, and the start poses stay bit for bit
+        # those of the numpy code (the reproduction's numbers depend on them)
+        kin = forward_kinematics(q, None, geometry, backend="numpy")
         e = target_pos - kin.ee_pos
         if target_rot is not None:
             e = np.concatenate((e, rotation_vector(target_rot @ kin.ee_rot.transpose(0, 2, 1))), 1)
