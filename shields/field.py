@@ -226,7 +226,8 @@ def evaluate_field(
     if backend == "numba" and _field_kernel is not None:
         seg = _segment_rows(seg_p0, seg_p1, seg_v0, seg_v1)
         return _compiled(seg, (seg_p0, seg_p1, seg_v0, seg_v1),
-                         _human_rows(human_p, human_v, human_a), prm, bool(gated))
+                         _human_rows(human_p, human_v, human_a)[None], prm, [bool(gated)],
+                         [0])[0]
     if backend not in BACKENDS:
         raise ShieldConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
     seg, hum = _inputs((seg_p0, seg_p1, seg_v0, seg_v1), (human_p, human_v, human_a), _SEG)
@@ -272,37 +273,25 @@ def evaluate_fields(
     ``variants``: (human_v, human_a, gated) each, e.g. the real human, the human frozen
     (zero velocity and acceleration) and the ungated field with the human frozen, the
     three fields a shield tick needs. Each result equals evaluate_field's with the same
-    arguments; the segments are validated and laid out once, and a gated and an ungated
-    variant of the same human are computed once when no robot point is slower than m_h
-    (then the gate changes nothing).
+    arguments, bit for bit. The compiled pass shares between the variants what does not
+    depend on them (speed pieces, pair geometry, chunks, sinh and cosh at the nodes), and
+    the gated and the ungated field of the same human share every segment that no speed
+    piece cuts.
     """
     prm = _params(m_h, f_min, nodes, chunk_width)
     if backend != "numba" or _field_kernel is None:
         return [evaluate_field(seg_p0, seg_p1, seg_v0, seg_v1, human_p, v, a, m_h=m_h,
                                f_min=f_min, nodes=nodes, chunk_width=chunk_width, gated=g,
                                backend=backend) for v, a, g in variants]
+    if not variants:
+        return []
     arrays = (seg_p0, seg_p1, seg_v0, seg_v1)
     seg = _segment_rows(*arrays)
-    out: list[FieldEvaluation] = []
-    done: list[tuple[object, object, bool, FieldEvaluation, bool]] = []
-    for v, a, g in variants:
-        g = bool(g)
-        # the gated and the ungated field of the same human are one computation when no
-        # robot point is slower than m_h (the kernel reports whether any segment was cut)
-        hit = next((ev for v2, a2, g2, ev, cut in done if g2 != g and not cut
-                    and _same(v, v2) and _same(a, a2)), None)
-        if hit is None:
-            rows = _human_rows(human_p, v, a)
-            ev, cut = _compiled(seg, arrays, rows, prm, g, with_cut=True)
-            done.append((v, a, g, ev, cut))
-            hit = ev
-        out.append(hit)
-    return out
-
-
-def _same(a: object, b: object) -> bool:
-    return a is b or (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)
-                      and a.shape == b.shape and np.array_equal(a, b))
+    rows = [_human_rows(human_p, v, a) for v, a, _ in variants]
+    twin = [next(k for k in range(i + 1) if k == i or np.array_equal(rows[k], rows[i]))
+            for i in range(len(rows))]
+    return _compiled(seg, arrays, np.stack(rows), prm, [bool(g) for _, _, g in variants],
+                     twin)
 
 
 def _segment_rows(p0, p1, v0, v1) -> np.ndarray:
@@ -337,28 +326,29 @@ def _kernel_rule(nodes: int, width: float) -> tuple[np.ndarray, ...]:
     return _rule_tables(nodes, width)
 
 
-def _compiled(seg: np.ndarray, seg_arrays: tuple, hum: np.ndarray, prm: FieldParams,
-              gated: bool, with_cut: bool = False):
-    """evaluate_field through the compiled kernel, on rows from _segment_rows and
-    _human_rows; with_cut: also whether any segment was cut into speed pieces."""
-    n_r, n_l = seg.shape[0], seg.shape[1]
+def _compiled(seg: np.ndarray, seg_arrays: tuple, hums: np.ndarray, prm: FieldParams,
+              gated: list[bool], twin: list[int]) -> list[FieldEvaluation]:
+    """evaluate_field through the compiled kernel, on rows from _segment_rows and, for
+    each variant, _human_rows (stacked: hums (V, n_o, 9))."""
+    n_v, n_r, n_l = hums.shape[0], seg.shape[0], seg.shape[1]
     x, w, grading = _kernel_rule(prm.nodes, prm.chunk_width)
-    per_robot, w_per_robot = np.empty(n_r), np.empty(n_r)
-    weights = np.empty((2, n_r, n_l, 3))
-    counts = np.zeros(2, dtype=np.int64)
-    n_nodes = _field_kernel(seg, hum, float(prm.m_h), float(prm.f_min), gated, x, w,
-                            float(prm.chunk_width), grading, per_robot, w_per_robot, weights,
-                            counts)
-    if n_nodes < 0:
+    per_robot, w_per_robot = np.empty((n_v, n_r)), np.empty((n_v, n_r))
+    weights = np.empty((n_v, 2, n_r, n_l, 3))
+    counts = np.zeros((n_v, 2), dtype=np.int64)
+    status = _field_kernel(seg, hums, np.array(twin, dtype=np.int64), float(prm.m_h),
+                           float(prm.f_min), np.array(gated, dtype=np.bool_), x, w,
+                           float(prm.chunk_width), grading, per_robot, w_per_robot, weights,
+                           counts)
+    if status < 0:
         _check_finite(_SEG, seg_arrays)
-        _check_finite(_HUM, tuple(hum[:, 3 * k: 3 * k + 3] for k in range(3)))
-    value = math.fsum(per_robot.tolist())
-    w_total = math.fsum(w_per_robot.tolist())
+        for k in range(n_v):
+            _check_finite(_HUM, tuple(hums[k, :, 3 * i: 3 * i + 3] for i in range(3)))
     per_robot.flags.writeable = w_per_robot.flags.writeable = False
     weights.flags.writeable = False
-    ev = FieldEvaluation(value=value, per_robot=per_robot, W0=weights[0], W1=weights[1],
-                         w=w_total, w_per_robot=w_per_robot, params=prm, n_nodes=n_nodes)
-    return (ev, bool(counts[1])) if with_cut else ev
+    return [FieldEvaluation(value=math.fsum(per_robot[k].tolist()), per_robot=per_robot[k],
+                            W0=weights[k, 0], W1=weights[k, 1],
+                            w=math.fsum(w_per_robot[k].tolist()), w_per_robot=w_per_robot[k],
+                            params=prm, n_nodes=int(counts[k, 0])) for k in range(n_v)]
 
 
 # coef = _TO_ATOMS @ moments of (c2 then) c1 (s^0, s^1, s^2): the weights in W0, then W1,
@@ -382,7 +372,7 @@ def safety_field(
         seg = _segment_rows(seg_p0, seg_p1, seg_v0, seg_v1)
         zeros = np.zeros(np.shape(human_p))
         return _compiled(seg, (seg_p0, seg_p1, seg_v0, seg_v1),
-                         _human_rows(human_p, human_v, zeros), prm, True).value
+                         _human_rows(human_p, human_v, zeros)[None], prm, [True], [0])[0].value
     seg, hum = _inputs((seg_p0, seg_p1, seg_v0, seg_v1),
                        (human_p, human_v, np.zeros(np.shape(human_p))), _SEG)
     return float(_integrate(seg, hum[3:], prm, "value")[0][0].sum())

@@ -104,17 +104,25 @@ def _nodes_slow(chs, sh, wn, b, s_star, h, rho0, rho1, rho2, f_min, vvc0, vvc1, 
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
-def field_kernel(seg, hum, m_h, f_min, gated, x, wgt, width, grading,
+def field_kernel(seg, hum, twin, m_h, f_min, gated, x, wgt, width, grading,
                  per_robot, w_per_robot, weights, counts):
-    """F-bar_i, w_i and the endpoint weights (W0, W1) of the affine rate.
+    """F-bar_i, w_i and the endpoint weights (W0, W1) of the affine rate, for V human
+    variants of one robot state (the same human positions, their own velocities and
+    accelerations, gated or not), sharing what does not depend on the variant: the
+    segments' speed pieces, the pair geometry (s*, h, the chunks) and sinh, cosh at
+    every node. Each variant's result is that of a call with it alone.
 
-    seg (N, L, 12): p0, p1, v0, v1; hum (n_o, 9): p, v, a. Writes per_robot (N,),
-    w_per_robot (N,), weights (2, N, L, 3) and counts (2,): the node count and the
-    number of segments cut into speed pieces (none: the gate changed nothing, the
-    result equals the ungated one); returns the node count, or -1 if an input is not
-    finite (the caller names it).
+    seg (N, L, 12): p0, p1, v0, v1; hum (V, n_o, 9): p, v, a; twin (V,): the first
+    variant with the same hum rows (a variant whose twin runs the same piece reuses its
+    node sums: the gated and the ungated field of one human share every uncut
+    segment); gated (V,) bool. Writes
+    per_robot (V, N), w_per_robot (V, N), weights (V, 2, N, L, 3) and counts (V, 2): the
+    node count and the number of segments cut into speed pieces (none: the gate changed
+    nothing, the result equals the ungated one); returns the node count, or -1 if an
+    input is not finite (the caller names it).
     """
-    n_r, n_l, n_o, n_n = seg.shape[0], seg.shape[1], hum.shape[0], x.shape[0]
+    n_r, n_l, n_o, n_n = seg.shape[0], seg.shape[1], hum.shape[1], x.shape[0]
+    n_v = hum.shape[0]
     for k in range(seg.size):
         if not math.isfinite(seg.flat[k]):
             return -1
@@ -143,22 +151,36 @@ def field_kernel(seg, hum, m_h, f_min, gated, x, wgt, width, grading,
         ch_full[n] = math.cosh(0.5 * width * x[n])
     n_g = grading.shape[0]
     breaks = np.empty(N_BREAKS)
-    s_lo = np.empty(N_BREAKS - 1)
-    s_hi = np.empty(N_BREAKS - 1)
-    kind = np.empty(N_BREAKS - 1, dtype=np.int64)
+    # pass 0: the speed pieces (gated variants, on a cut segment); pass 1: one fast piece
+    s_lo = np.empty((2, N_BREAKS - 1))
+    s_hi = np.empty((2, N_BREAKS - 1))
+    kind = np.empty((2, N_BREAKS - 1), dtype=np.int64)
+    n_pieces = np.zeros(2, dtype=np.int64)
+    in_pass = np.zeros((2, n_v), dtype=np.bool_)
+    any_gated = False
+    for v in range(n_v):
+        any_gated = any_gated or gated[v]
     poc = np.empty((n_o, 3))
     for j in range(n_o):
         for a in range(3):
-            poc[j, a] = hum[j, a] - hum[0, a]  # centred on the first human point
+            poc[j, a] = hum[0, j, a] - hum[0, 0, a]  # centred on the first human point
+    # per variant: robot sums, segment moments, pair sums, pair coefficients
+    f_r = np.empty(n_v)
+    w_r = np.empty(n_v)
+    mom = np.empty((n_v, 12))  # m1_0..2, m2_0..2, q0 xyz, q1 xyz
+    pair = np.empty((n_v, 8))  # pf, pw, c1_0..2, c2_0..2
+    coef = np.empty((n_v, 4))  # rho0, rho1, acc0, acc1 (rho2 and acc2 are shared)
+    sums = np.empty((n_v, 9))  # a chunk's node sums, per variant
+    node_count = np.zeros(n_v, dtype=np.int64)
+    cut_count = np.zeros(n_v, dtype=np.int64)
     n_nodes = 0
-    n_cut = 0
     for r in range(n_r):
-        f_r = 0.0
-        w_r = 0.0
+        f_r[:] = 0.0
+        w_r[:] = 0.0
         for seg_l in range(n_l):
-            p0x = seg[r, seg_l, 0] - hum[0, 0]
-            p0y = seg[r, seg_l, 1] - hum[0, 1]
-            p0z = seg[r, seg_l, 2] - hum[0, 2]
+            p0x = seg[r, seg_l, 0] - hum[0, 0, 0]
+            p0y = seg[r, seg_l, 1] - hum[0, 0, 1]
+            p0z = seg[r, seg_l, 2] - hum[0, 0, 2]
             ex = seg[r, seg_l, 3] - seg[r, seg_l, 0]
             ey = seg[r, seg_l, 4] - seg[r, seg_l, 1]
             ez = seg[r, seg_l, 5] - seg[r, seg_l, 2]
@@ -176,10 +198,12 @@ def field_kernel(seg, hum, m_h, f_min, gated, x, wgt, width, grading,
             if ee <= eps2:  # a point: s* = 0
                 inv_len2 = 0.0
             # speed pieces (field_quadrature._pieces): still 0, slow 1, fast 2
-            n_pc = 1
-            s_lo[0], s_hi[0], kind[0] = 0.0, 1.0, 2
-            if gated and min(vv0, vv0 + v0dv, vv0 + vv1 + vv2) < m2:
-                n_cut += 1
+            n_pieces[1] = 1
+            s_lo[1, 0], s_hi[1, 0], kind[1, 0] = 0.0, 1.0, 2
+            cut = any_gated and min(vv0, vv0 + v0dv, vv0 + vv1 + vv2) < m2
+            if cut:
+                n_pc = 1
+                s_lo[0, 0], s_hi[0, 0], kind[0, 0] = 0.0, 1.0, 2
                 top = max(vv0, vv0 + vv1 + vv2)
                 whole = 2 - (1 if top <= still2 else 0) - (1 if top == 0.0 else 0)
                 a = max(vv2, eps2)
@@ -198,126 +222,162 @@ def field_kernel(seg, hum, m_h, f_min, gated, x, wgt, width, grading,
                     n_pc = 0
                     for q in range(N_BREAKS - 1):
                         if breaks[q + 1] > breaks[q]:
-                            s_lo[n_pc], s_hi[n_pc] = breaks[q], breaks[q + 1]
-                            kind[n_pc] = 2 if q == 0 or q == N_BREAKS - 2 else 1
+                            s_lo[0, n_pc], s_hi[0, n_pc] = breaks[q], breaks[q + 1]
+                            kind[0, n_pc] = 2 if q == 0 or q == N_BREAKS - 2 else 1
                             n_pc += 1
                 else:
-                    kind[0] = whole
+                    kind[0, 0] = whole
+                n_pieces[0] = n_pc
+            for v in range(n_v):
+                in_pass[0, v] = cut and gated[v]
+                in_pass[1, v] = not in_pass[0, v]
+                if in_pass[0, v]:
+                    cut_count[v] += 1
             vvc0, vvc1, vvc2 = vv2 * inv_m2, vv1 * inv_m2, vv0 * inv_m2
             # the moments over j of c1 (plain and times po_j) and of c2
-            m1_0 = m1_1 = m1_2 = 0.0
-            m2_0 = m2_1 = m2_2 = 0.0
-            q0x = q0y = q0z = q1x = q1y = q1z = 0.0
+            mom[:] = 0.0
             for j in range(n_o):
                 r0x, r0y, r0z = p0x - poc[j, 0], p0y - poc[j, 1], p0z - poc[j, 2]
-                u0x, u0y, u0z = v0x - hum[j, 3], v0y - hum[j, 4], v0z - hum[j, 5]
                 r0e = r0x * ex + r0y * ey + r0z * ez
                 s_star = -r0e * inv_len2
                 h2 = (r0x * r0x + r0y * r0y + r0z * r0z) + r0e * s_star
                 h = math.sqrt(max(h2, eps2))
                 b = h * inv_len
-                rho0 = r0x * u0x + r0y * u0y + r0z * u0z
-                rho1 = (r0x * dvx + r0y * dvy + r0z * dvz) + (ex * u0x + ey * u0y + ez * u0z)
+                r0dv = r0x * dvx + r0y * dvy + r0z * dvz
                 rho2 = ex * dvx + ey * dvy + ez * dvz
-                acc0 = (u0x * u0x + u0y * u0y + u0z * u0z) \
-                    - (r0x * hum[j, 6] + r0y * hum[j, 7] + r0z * hum[j, 8])
-                acc1 = 2.0 * (u0x * dvx + u0y * dvy + u0z * dvz) \
-                    - (ex * hum[j, 6] + ey * hum[j, 7] + ez * hum[j, 8])
                 acc2 = vv2
-                pf = pw = 0.0
-                c1_0 = c1_1 = c1_2 = 0.0
-                c2_0 = c2_1 = c2_2 = 0.0
-                for pc in range(n_pc):
-                    kd = kind[pc]
-                    ua = math.asinh((s_lo[pc] - s_star) / b) * inv_width
-                    ub = math.asinh((s_hi[pc] - s_star) / b) * inv_width
-                    cell_a = np.rint(ua)
-                    n_ch = int(np.rint(ub) - cell_a) + 1
-                    for ci in range(n_ch):
-                        lo = max(ua, cell_a - 0.5 + ci)
-                        hi = min(ub, cell_a + 0.5 + ci)
-                        # sinh, cosh at tau = centre + offset: the addition formulas, with
-                        # the offsets' from a table (a full chunk) or from expm1 for half
-                        # the nodes (the rule is symmetric); expm1 keeps sinh accurate at
-                        # tiny tau, where a short segment puts every node
-                        e_c = math.expm1(0.5 * width * (lo + hi))
-                        i_c = 1.0 / (1.0 + e_c)
-                        s_c = 0.5 * e_c * (1.0 + i_c)
-                        c_c = 0.5 * ((1.0 + e_c) + i_c)
-                        if lo == cell_a - 0.5 + ci and hi == cell_a + 0.5 + ci:
-                            for n in range(n_n):
-                                sh_buf[n] = s_c * ch_full[n] + c_c * sh_full[n]
-                                ch_buf[n] = c_c * ch_full[n] + s_c * sh_full[n]
-                        else:
-                            hw = 0.5 * width * (hi - lo)
-                            for n in range(n_half):
-                                e_d = math.expm1(hw * x[n])
-                                i_d = 1.0 / (1.0 + e_d)
-                                sh_d = 0.5 * e_d * (1.0 + i_d)
-                                ch_d = 0.5 * ((1.0 + e_d) + i_d)
-                                sh_buf[n] = s_c * ch_d + c_c * sh_d
-                                ch_buf[n] = c_c * ch_d + s_c * sh_d
-                                m = n_n - 1 - n
-                                sh_buf[m] = s_c * ch_d - c_c * sh_d
-                                ch_buf[m] = c_c * ch_d - s_c * sh_d
-                            if n_n % 2:
-                                sh_buf[n_half] = s_c
-                                ch_buf[n_half] = c_c
-                        if kd == 2:
-                            sf, srate, sm0, sm1, sm2, slast = _nodes_fast(
-                                ch_buf, sh_buf, wn, b, s_star, h, rho0, rho1, rho2)
-                            sc0 = sc1 = sc2 = 0.0
-                        elif kd == 0:
-                            sf, srate = _nodes_still(ch_buf, sh_buf, wn, b, s_star, h,
-                                                     rho0, rho1, rho2, f_min)
-                            sm0 = sm1 = sm2 = slast = sc0 = sc1 = sc2 = 0.0
-                        else:
-                            sf, srate, sm0, sm1, sm2, slast, sc0, sc1, sc2 = _nodes_slow(
-                                ch_buf, sh_buf, wn, b, s_star, h, rho0, rho1, rho2, f_min,
-                                vvc0, vvc1, vvc2)
-                        n_nodes += n_n
-                        wt = (hi - lo) * b  # ds = b cosh(tau) dtau
-                        wd = wt / h  # ds / d = dtau / |e|
-                        pf += sf * wt
-                        sm0 *= wd
-                        sm1 *= wd
-                        sm2 *= wd
-                        pw += srate * wt + (acc0 * sm0 + acc1 * sm1 + acc2 * sm2) - slast * wd
-                        c1_0 += sm0
-                        c1_1 += sm1
-                        c1_2 += sm2
-                        c2_0 += sc0 * wt
-                        c2_1 += sc1 * wt
-                        c2_2 += sc2 * wt
-                f_r += pf
-                w_r += pw
-                m1_0 += c1_0
-                m1_1 += c1_1
-                m1_2 += c1_2
-                m2_0 += c2_0
-                m2_1 += c2_1
-                m2_2 += c2_2
-                q0x += (c1_0 - c1_1) * poc[j, 0]
-                q0y += (c1_0 - c1_1) * poc[j, 1]
-                q0z += (c1_0 - c1_1) * poc[j, 2]
-                q1x += c1_1 * poc[j, 0]
-                q1y += c1_1 * poc[j, 1]
-                q1z += c1_1 * poc[j, 2]
+                for v in range(n_v):
+                    u0x, u0y, u0z = v0x - hum[v, j, 3], v0y - hum[v, j, 4], v0z - hum[v, j, 5]
+                    coef[v, 0] = r0x * u0x + r0y * u0y + r0z * u0z
+                    coef[v, 1] = r0dv + (ex * u0x + ey * u0y + ez * u0z)
+                    coef[v, 2] = (u0x * u0x + u0y * u0y + u0z * u0z) \
+                        - (r0x * hum[v, j, 6] + r0y * hum[v, j, 7] + r0z * hum[v, j, 8])
+                    coef[v, 3] = 2.0 * (u0x * dvx + u0y * dvy + u0z * dvz) \
+                        - (ex * hum[v, j, 6] + ey * hum[v, j, 7] + ez * hum[v, j, 8])
+                pair[:] = 0.0
+                for ps in range(2):
+                    if ps == 0 and not cut:
+                        continue
+                    busy = False
+                    for v in range(n_v):
+                        busy = busy or in_pass[ps, v]
+                    if not busy:
+                        continue
+                    for pc in range(n_pieces[ps]):
+                        kd = kind[ps, pc]
+                        ua = math.asinh((s_lo[ps, pc] - s_star) / b) * inv_width
+                        ub = math.asinh((s_hi[ps, pc] - s_star) / b) * inv_width
+                        cell_a = np.rint(ua)
+                        n_ch = int(np.rint(ub) - cell_a) + 1
+                        for ci in range(n_ch):
+                            lo = max(ua, cell_a - 0.5 + ci)
+                            hi = min(ub, cell_a + 0.5 + ci)
+                            # sinh, cosh at tau = centre + offset: the addition formulas,
+                            # with the offsets' from a table (a full chunk) or from expm1
+                            # for half the nodes (the rule is symmetric); expm1 keeps sinh
+                            # accurate at tiny tau, where a short segment puts every node
+                            e_c = math.expm1(0.5 * width * (lo + hi))
+                            i_c = 1.0 / (1.0 + e_c)
+                            s_c = 0.5 * e_c * (1.0 + i_c)
+                            c_c = 0.5 * ((1.0 + e_c) + i_c)
+                            if lo == cell_a - 0.5 + ci and hi == cell_a + 0.5 + ci:
+                                for n in range(n_n):
+                                    sh_buf[n] = s_c * ch_full[n] + c_c * sh_full[n]
+                                    ch_buf[n] = c_c * ch_full[n] + s_c * sh_full[n]
+                            else:
+                                hw = 0.5 * width * (hi - lo)
+                                for n in range(n_half):
+                                    e_d = math.expm1(hw * x[n])
+                                    i_d = 1.0 / (1.0 + e_d)
+                                    sh_d = 0.5 * e_d * (1.0 + i_d)
+                                    ch_d = 0.5 * ((1.0 + e_d) + i_d)
+                                    sh_buf[n] = s_c * ch_d + c_c * sh_d
+                                    ch_buf[n] = c_c * ch_d + s_c * sh_d
+                                    m = n_n - 1 - n
+                                    sh_buf[m] = s_c * ch_d - c_c * sh_d
+                                    ch_buf[m] = c_c * ch_d - s_c * sh_d
+                                if n_n % 2:
+                                    sh_buf[n_half] = s_c
+                                    ch_buf[n_half] = c_c
+                            wt = (hi - lo) * b  # ds = b cosh(tau) dtau
+                            wd = wt / h  # ds / d = dtau / |e|
+                            for v in range(n_v):
+                                if not in_pass[ps, v]:
+                                    continue
+                                tw = twin[v]
+                                if tw < v and in_pass[ps, tw]:  # the same sums: reuse
+                                    for k in range(9):
+                                        sums[v, k] = sums[tw, k]
+                                else:
+                                    rho0, rho1 = coef[v, 0], coef[v, 1]
+                                    if kd == 2:
+                                        sums[v, 0], sums[v, 1], sums[v, 2], sums[v, 3], \
+                                            sums[v, 4], sums[v, 5] = _nodes_fast(
+                                                ch_buf, sh_buf, wn, b, s_star, h, rho0, rho1,
+                                                rho2)
+                                        sums[v, 6] = sums[v, 7] = sums[v, 8] = 0.0
+                                    elif kd == 0:
+                                        sums[v, 0], sums[v, 1] = _nodes_still(
+                                            ch_buf, sh_buf, wn, b, s_star, h, rho0, rho1, rho2,
+                                            f_min)
+                                        for k in range(2, 9):
+                                            sums[v, k] = 0.0
+                                    else:
+                                        sums[v, 0], sums[v, 1], sums[v, 2], sums[v, 3], \
+                                            sums[v, 4], sums[v, 5], sums[v, 6], sums[v, 7], \
+                                            sums[v, 8] = _nodes_slow(
+                                                ch_buf, sh_buf, wn, b, s_star, h, rho0, rho1,
+                                                rho2, f_min, vvc0, vvc1, vvc2)
+                                sf, srate, sm0, sm1, sm2, slast = sums[v, 0], sums[v, 1], \
+                                    sums[v, 2], sums[v, 3], sums[v, 4], sums[v, 5]
+                                sc0, sc1, sc2 = sums[v, 6], sums[v, 7], sums[v, 8]
+                                node_count[v] += n_n
+                                pair[v, 0] += sf * wt
+                                sm0 *= wd
+                                sm1 *= wd
+                                sm2 *= wd
+                                pair[v, 1] += srate * wt + (coef[v, 2] * sm0 + coef[v, 3] * sm1
+                                                            + acc2 * sm2) - slast * wd
+                                pair[v, 2] += sm0
+                                pair[v, 3] += sm1
+                                pair[v, 4] += sm2
+                                pair[v, 5] += sc0 * wt
+                                pair[v, 6] += sc1 * wt
+                                pair[v, 7] += sc2 * wt
+                for v in range(n_v):
+                    f_r[v] += pair[v, 0]
+                    w_r[v] += pair[v, 1]
+                    for k in range(3):
+                        mom[v, k] += pair[v, 2 + k]
+                        mom[v, 3 + k] += pair[v, 5 + k]
+                    for a in range(3):
+                        mom[v, 6 + a] += (pair[v, 2] - pair[v, 3]) * poc[j, a]
+                        mom[v, 9 + a] += pair[v, 3] * poc[j, a]
             # W0 = sum_j int (1 - s) [c1 (p - po_j) + c2' pdot], W1 the same with s, and
             # p - po_j = (p0 - po_j) + e s, pdot = v0 + dv s (c2' = c2 M_D / m_h^2)
-            a0p, a0e = m1_0 - m1_1, m1_1 - m1_2
-            a0v, a0d = k_c2 * (m2_0 - m2_1), k_c2 * (m2_1 - m2_2)
-            a1p, a1e, a1v, a1d = m1_1, m1_2, k_c2 * m2_1, k_c2 * m2_2
-            weights[0, r, seg_l, 0] = a0p * p0x + a0e * ex + a0v * v0x + a0d * dvx - q0x
-            weights[0, r, seg_l, 1] = a0p * p0y + a0e * ey + a0v * v0y + a0d * dvy - q0y
-            weights[0, r, seg_l, 2] = a0p * p0z + a0e * ez + a0v * v0z + a0d * dvz - q0z
-            weights[1, r, seg_l, 0] = a1p * p0x + a1e * ex + a1v * v0x + a1d * dvx - q1x
-            weights[1, r, seg_l, 1] = a1p * p0y + a1e * ey + a1v * v0y + a1d * dvy - q1y
-            weights[1, r, seg_l, 2] = a1p * p0z + a1e * ez + a1v * v0z + a1d * dvz - q1z
-        per_robot[r] = f_r
-        w_per_robot[r] = w_r
-    counts[0] = n_nodes
-    counts[1] = n_cut
+            for v in range(n_v):
+                a0p, a0e = mom[v, 0] - mom[v, 1], mom[v, 1] - mom[v, 2]
+                a0v, a0d = k_c2 * (mom[v, 3] - mom[v, 4]), k_c2 * (mom[v, 4] - mom[v, 5])
+                a1p, a1e, a1v, a1d = mom[v, 1], mom[v, 2], k_c2 * mom[v, 4], k_c2 * mom[v, 5]
+                weights[v, 0, r, seg_l, 0] = a0p * p0x + a0e * ex + a0v * v0x + a0d * dvx \
+                    - mom[v, 6]
+                weights[v, 0, r, seg_l, 1] = a0p * p0y + a0e * ey + a0v * v0y + a0d * dvy \
+                    - mom[v, 7]
+                weights[v, 0, r, seg_l, 2] = a0p * p0z + a0e * ez + a0v * v0z + a0d * dvz \
+                    - mom[v, 8]
+                weights[v, 1, r, seg_l, 0] = a1p * p0x + a1e * ex + a1v * v0x + a1d * dvx \
+                    - mom[v, 9]
+                weights[v, 1, r, seg_l, 1] = a1p * p0y + a1e * ey + a1v * v0y + a1d * dvy \
+                    - mom[v, 10]
+                weights[v, 1, r, seg_l, 2] = a1p * p0z + a1e * ez + a1v * v0z + a1d * dvz \
+                    - mom[v, 11]
+        for v in range(n_v):
+            per_robot[v, r] = f_r[v]
+            w_per_robot[v, r] = w_r[v]
+    for v in range(n_v):
+        counts[v, 0] = node_count[v]
+        counts[v, 1] = cut_count[v]
+        n_nodes += node_count[v]
     return n_nodes
 
 

@@ -133,7 +133,7 @@ def test_results_are_read_only_and_finite_check_names_the_input():
 
 
 @pytest.mark.parametrize("v_max", [0.05, 0.3, 1.0])
-def test_batched_gated_and_ungated_share_work_only_when_equal(v_max):
+def test_batched_gated_and_ungated_of_one_human_equal_single_calls(v_max):
     cfg = random_config(np.random.default_rng(12), n=3, n_seg=8, n_o=15, v_max=v_max,
                         fast=v_max == 1.0)
     p0, p1, v0, v1, _, _, hp, hv, ha = cfg
@@ -143,5 +143,6 @@ def test_batched_gated_and_ungated_share_work_only_when_equal(v_max):
     alone = evaluate_field(p0, p1, v0, v1, hp, zero, zero, gated=False)
     assert ungated.value == alone.value and ungated.w == alone.w
     np.testing.assert_array_equal(ungated.W0, alone.W0)
-    if v_max == 1.0:
-        assert ungated is gated  # every point faster than m_h: the gate changes nothing
+    if v_max == 1.0:  # every point faster than m_h: the gate changes nothing
+        assert ungated.value == gated.value
+        np.testing.assert_array_equal(ungated.W1, gated.W1)
