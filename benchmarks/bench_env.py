@@ -16,7 +16,10 @@ mode, README "Performance"). The anchor is panda-gym's ``PandaReach-v3`` with ra
 actions in the same run (the ``bench`` extra installs panda-gym; without it that column
 is skipped with a note). Each row times R repeats of K policy steps (episodes reset
 when they end, the reset time included) and prints the minimum and the median time per
-step as steps/s, and the ratio to PandaReach's median. The machine's load average
+step as steps/s, and the ratio to PandaReach's median; the timing of each hri row starts
+``--start`` simulated seconds into the scenario (default 4 s: the robots carrying the
+load, the human walking; the first seconds, everything at rest, run faster). The
+machine's load average
 (``os.getloadavg``) is printed before and after: on a shared machine compare ratios
 within one run, not figures across runs.
 """
@@ -38,6 +41,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 REPEATS, STEPS = 5, 20
+START_S = 4.0  # the timing starts with the robots carrying and the human walking
 PANDA_ID = "PandaReach-v3"
 
 
@@ -48,10 +52,11 @@ def _load() -> str:
 
 
 def _time_steps(env: gym.Env, act: Callable[[np.ndarray], np.ndarray], repeats: int,
-                steps: int, seed: int = 0) -> list[float]:
-    """Seconds per policy step of each repeat (episodes reset when they end)."""
+                steps: int, seed: int = 0, skip: int = 2) -> list[float]:
+    """Seconds per policy step of each repeat (episodes reset when they end), after
+    ``skip`` untimed steps (caches, compiled kernels, and the scenario's still start)."""
     obs, _ = env.reset(seed=seed)
-    for _ in range(2):  # warm up: caches, compiled kernels, first contacts
+    for _ in range(skip):
         obs, _, term, trunc, _ = env.step(act(obs))
         if term or trunc:
             obs, _ = env.reset()
@@ -111,6 +116,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fidelity", nargs="+", default=["paper", "ideal"],
                     choices=["paper", "ideal"])
     ap.add_argument("--configs", nargs="+", default=["rl", "paper"], choices=["rl", "paper"])
+    ap.add_argument("--start", type=float, default=START_S,
+                    help="simulated seconds run untimed first (robots and human under way)")
     args = ap.parse_args(argv)
     print(_load())
     panda = _panda(args.repeats, 10 * args.steps)
@@ -131,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
             for shielded in (False, True):
                 env = _hri_env(config, shielded, fidelity)
                 try:
-                    times = _time_steps(env, policy, args.repeats, steps)
+                    times = _time_steps(env, policy, args.repeats, steps,
+                                        skip=max(2, round(args.start / policy_dt)))
                 finally:
                     env.close()
                 med = statistics.median(times)
