@@ -19,9 +19,8 @@ when they end, the reset time included) and prints the minimum and the median ti
 step as steps/s, and the ratio to PandaReach's median; the timing of each hri row starts
 ``--start`` simulated seconds into the scenario (default 4 s: the robots carrying the
 load, the human walking; the first seconds, everything at rest, run faster). The
-machine's load average
-(``os.getloadavg``) is printed before and after: on a shared machine compare ratios
-within one run, not figures across runs.
+machine's load average (``os.getloadavg``) is printed before and after: on a shared
+machine compare ratios within one run, not figures across runs.
 """
 
 from __future__ import annotations
