@@ -35,7 +35,7 @@ POLICY_HZ = 10.0  # the env's default policy rate
 EPISODE_TIME_CAP_S = 150.0  # the env's default truncation
 BOOTSTRAP_RESAMPLES = 2000
 CONFIDENCE = 0.95
-ARMS: tuple[str, ...] = ("unshielded", "shielded")
+ARMS: tuple[str, ...] = ("shielded", "unshielded")  # the order of every table
 
 # (column, label) of each per-episode metric, in table order.
 METRICS: tuple[tuple[str, str], ...] = (
@@ -43,11 +43,16 @@ METRICS: tuple[tuple[str, str], ...] = (
     ("completion_time_s", "task completion time (s)"),
     ("violation_ticks", "violation ticks"),
     ("robot_caused_violation_ticks", "robot-caused violation ticks"),
+    ("unavoidable_violation_ticks", "  of them unavoidable"),
+    ("contact_ticks", "contact ticks"),
+    ("moving_contact_ticks", "contact ticks with moving robots"),
     ("min_field_margin", "min F-bar - F-bar_min"),
     ("min_distance_m", "min human-robot distance (m)"),
     ("time_c_dot_below_1_s", "time with c_dot < 1 (s)"),
-    ("fallback_ticks", "shield fallback ticks"),
-    ("failed", "failure rate (robot-caused violation)"),
+    ("relaxed_ticks", "shield relaxed ticks (QP infeasible: stop)"),
+    ("stopped_ticks", "shield stopped ticks (stop holds)"),
+    ("fallback_ticks", "shield fallback ticks (solver failed: stop)"),
+    ("failed", "failure rate (avoidable robot-caused or moving contact)"),
 )
 EPISODE_COLUMNS: tuple[str, ...] = (
     "policy", "episode", "seed", "arm", *(key for key, _ in METRICS), "sim_time_s",
@@ -103,8 +108,12 @@ class EpisodeRecord:
             "return": m.episode_return, "completion_time_s": m.completion_time_s,
             "violation_ticks": m.violation_ticks,
             "robot_caused_violation_ticks": m.robot_caused_violation_ticks,
+            "unavoidable_violation_ticks": m.unavoidable_violation_ticks,
+            "contact_ticks": m.contact_ticks, "moving_contact_ticks": m.moving_contact_ticks,
             "min_field_margin": m.min_field_margin, "min_distance_m": m.min_distance_m,
-            "time_c_dot_below_1_s": m.time_c_dot_below_1_s, "fallback_ticks": m.fallback_ticks,
+            "time_c_dot_below_1_s": m.time_c_dot_below_1_s,
+            "relaxed_ticks": m.relaxed_ticks, "stopped_ticks": m.stopped_ticks,
+            "fallback_ticks": m.fallback_ticks,
             "failed": float(m.failed), "sim_time_s": m.sim_time_s,
             "torque_saturations": m.torque_saturations,
         }
@@ -203,13 +212,14 @@ class Comparison:
         }
 
 
-def run_episode(env: Any, spec: PolicySpec, seed: int, bar: Progress, done: float,
-                horizon: float) -> EpisodeMetrics:
-    """One episode; moves ``bar`` from ``done`` towards ``done + 1`` with simulated time."""
+def run_episode(env: Any, spec: PolicySpec, seed: int, bar: Progress,
+                label: str) -> EpisodeMetrics:
+    """One episode; ``bar`` shows ``label`` and the simulated time after its count."""
     meter = EpisodeMeter(dt=control_period(env))
+    cap = env.unwrapped.max_episode_time
     for step in rollout(env, spec.factory(seed), seed=seed):
         meter.update(step)
-        bar.update_to(done + min(step.info["t"] / horizon, 1.0))
+        bar.note(f"{label} t={step.info['t']:.0f}/{cap:.0f} s")
     return meter.result()
 
 
@@ -219,17 +229,17 @@ def compare(config: CompareConfig) -> Comparison:
 
     result = Comparison(config)
     envs = {arm: make_env(config.env_config(arm == "shielded")) for arm in ARMS}
-    horizon = config.duration_s or envs["shielded"].unwrapped.core.trajectory.duration
     try:
-        with Progress(2 * config.episodes, "episodes", enabled=config.progress,
-                      unit="ep") as bar:
+        # whole paired episodes (both arms); the running one is noted after the count
+        with Progress(config.episodes, "paired episodes", enabled=config.progress,
+                      unit="ep", decimals=0) as bar:
             for k in range(config.episodes):
                 seed = config.seed + k
-                for a, arm in enumerate(ARMS):
+                for arm in ARMS:
                     metrics = run_episode(envs[arm], config.policy, seed, bar,
-                                          2 * k + a, horizon)
+                                          f"seed {seed} {arm}")
                     result.records.append(EpisodeRecord(k, seed, arm, metrics))
-                    bar.update_to(2 * k + a + 1)
+                bar.update_to(k + 1)
     finally:
         for env in envs.values():
             env.close()

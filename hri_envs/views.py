@@ -9,11 +9,13 @@ layouts are documented in ``hri_envs.transport_env``.
 
 from __future__ import annotations
 
+import math
 import weakref
 from dataclasses import dataclass
 
 import numpy as np
 
+from hri_envs.checks import check_weights
 from hri_envs.core import TickRecord, TransportCore
 
 N_ACTION = 25
@@ -31,6 +33,13 @@ PROGRESS_BOUND = (-1.0, 2.0)  # c / T (c < 0 only under a policy that reverses t
 C_DOT_BOUND = 10.0  # s/s, ten times the nominal speed
 TRACKING_BOUND = 1.0e4  # mm, mrad
 HUMAN_SPEED_BOUND = 10.0  # m/s, > any human's pelvis speed (MAX_WALKING_SPEED = 1.6)
+DEFAULT_EPISODE_TIME_S = 150.0  # simulated seconds before truncation, both envs
+
+
+def episode_steps(max_episode_time: float, policy_hz: float) -> int:
+    """Policy steps in ``max_episode_time`` s at ``policy_hz``: the step at which the env
+    truncates itself (its time reaches the limit; a partial last period counts)."""
+    return max(1, math.ceil(max_episode_time * policy_hz - 1e-6))
 
 
 @dataclass(frozen=True)
@@ -43,6 +52,9 @@ class RewardWeights:
     tracking: float = 1.0
     completion: float = 10.0
     contact: float = 10.0
+
+    def __post_init__(self) -> None:
+        check_weights("reward_weights", self)
 
 
 def delta_u_scale(core: TransportCore) -> np.ndarray:
@@ -180,8 +192,15 @@ def step_info(
         "robot_caused_violation_ticks": int(
             sum(r.robot_caused_violation for r in records)
         ),
+        "unavoidable_violation_ticks": int(
+            sum(r.unavoidable_violation + r.unavoidable_carry for r in records)
+        ),
         "min_distance": float(min(r.min_distance for r in records)),
         "contact": bool(last.contact),
+        "contact_ticks": int(sum(r.contact for r in records)),
+        "moving_contact_ticks": int(sum(r.moving_contact for r in records)),
+        "robots_stopped": bool(last.robots_stopped),
+        "protective_stop_ticks": int(sum(r.protective_stop for r in records)),
         "joint_positions": core.q.copy(),
         "joint_velocities": core.qd.copy(),
         "joint_accelerations": last.qdd_measured.copy(),
