@@ -61,6 +61,6 @@ def _solve_initial_configuration(cell: WorkCell) -> tuple[np.ndarray, np.ndarray
             f"limit (clearances {np.array2string(clearance, precision=2)}); move the robots"
         )
     q0.setflags(write=False)
-    rot_ref = forward_kinematics(q0, None, backend="numpy").ee_rot  # as q0: the reference
+    rot_ref = forward_kinematics(q0, None).ee_rot
     rot_ref.setflags(write=False)
     return q0, rot_ref
