@@ -13,6 +13,21 @@ so that the joint acceleration the controller asks for is the one the
 simulated robots get (checked, not assumed). Viscous friction ``F qd`` is
 applied explicitly as a joint torque, so ``h = C qd + F qd + g`` is exactly
 what the simulated plant feels.
+
+Fidelity (``fidelity=``): ``"paper"`` (the default, and what ``hri reproduce`` runs)
+steps that loop at ``physics_hz``. ``"ideal"`` is the ideal-actuator mode for training:
+once per control period PyBullet computes the torque M qdd_ref + h (inverse dynamics),
+clipped to the limits exactly as above; the acceleration those torques give (qdd_ref, or
+M^-1 (tau - h) where a torque was clipped) is held over the period and integrated
+exactly (q += qd T + qdd T^2 / 2, qd += qdd T), and PyBullet still measures every
+distance.
+
+Cost: a PyBullet call through ``BulletClient`` costs a Python attribute lookup and a
+wrapper call besides the call itself, and the inner loop makes ten calls per physics
+step, so the hot paths call the ``pybullet`` functions with the client id directly.
+The joint state is read once per physics state and cached (the control tick's first
+read is the inner loop's last), and M(q), h(q, qd) are kept for the current state, so
+the shield's dynamics terms cost no further call.
 """
 
 from __future__ import annotations
@@ -21,6 +36,7 @@ import os
 import sys
 import warnings
 import weakref
+import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -31,10 +47,17 @@ import numpy as np
 from hri_envs.checks import check_number, check_positive_int
 from hri_envs.errors import ConfigurationError, HeadlessGuiWarning, StateError
 from hri_envs.native_output import quiet_native_output
+from hri_envs.robot import LINK_NAMES
 
 with quiet_native_output():  # PyBullet prints its build banner when imported
     import pybullet
     from pybullet_utils.bullet_client import BulletClient
+
+try:  # compiled per-tick geometry (numba is a runtime dependency; numpy is the reference)
+    from hri_envs.sim_kernels import capsule_poses as _capsule_poses
+    from hri_envs.sim_kernels import distance_bounds as _distance_bounds_kernel
+except ImportError:  # pragma: no cover - numba missing: the numpy reference
+    _capsule_poses = _distance_bounds_kernel = None
 
 ROBOT_URDF = "mobile_smart_six.urdf"
 ARM_JOINT_NAMES = ("base_x", "base_y", "j1", "j2", "j3", "j4", "j5", "j6")
@@ -46,6 +69,13 @@ LOAD_HALF_EXTENTS = (0.45, 0.45, 0.04)
 HUMAN_RGBA = (0.95, 0.55, 0.2, 1.0)
 # Where bodies wait when not in the scene (below the floor, far from every query).
 HIDDEN_POSITION = (0.0, 0.0, -50.0)
+# Slack (m) of the lower bound on a (bone, link) distance that prunes the distance
+# queries: Bullet's collision margins and the rounding of the link frames (the largest
+# shortfall of a query below the bound's geometry measured over random contacts is
+# ~1e-3 m; tests/hri_envs/test_sim.py checks the pruned value against every query).
+DISTANCE_BOUND_SLACK = 0.05
+# "paper": computed torque at physics_hz; "ideal": ideal actuators (module docstring).
+FIDELITIES = ("paper", "ideal")
 
 
 @dataclass(frozen=True)
@@ -112,6 +142,8 @@ class BulletWorld:
             points; empty for a cell without a human body.
         stations: name -> (x, y) markers drawn on the floor.
         n_loads: number of load bodies (kinematic, posed by the caller).
+        fidelity: ``"paper"`` (computed torque at ``physics_hz``) or ``"ideal"``
+            (ideal actuators, for training); see the module docstring.
     """
 
     def __init__(
@@ -125,7 +157,10 @@ class BulletWorld:
         human_capsules: Sequence[Capsule] = (),
         stations: dict[str, tuple[float, float]] | None = None,
         n_loads: int = 1,
+        fidelity: str = "paper",
     ) -> None:
+        if fidelity not in FIDELITIES:
+            raise ConfigurationError(f"fidelity must be one of {FIDELITIES}, got {fidelity!r}")
         if n_robots < 1:
             raise ConfigurationError(f"n_robots must be >= 1, got {n_robots}")
         if not np.isfinite(physics_hz) or physics_hz <= 0:
@@ -134,7 +169,7 @@ class BulletWorld:
         self._config: dict[str, Any] = {
             "n_robots": n_robots, "tau_max": tau_max, "friction": friction,
             "physics_hz": physics_hz, "gui": gui, "human_capsules": tuple(human_capsules),
-            "stations": dict(stations or {}), "n_loads": n_loads,
+            "stations": dict(stations or {}), "n_loads": n_loads, "fidelity": fidelity,
         }
         self._configure(self._config)
         self._connect()
@@ -149,6 +184,9 @@ class BulletWorld:
         self.human_capsules = config["human_capsules"]
         self._bone_i = np.array([c.i for c in self.human_capsules], dtype=int)
         self._bone_j = np.array([c.j for c in self.human_capsules], dtype=int)
+        self._bone_half = np.array([0.5 * c.length for c in self.human_capsules])
+        self._bone_radius = np.array([c.radius for c in self.human_capsules])
+        self.fidelity = config.get("fidelity", "paper")
         self._closed = True
         self.gui = False  # whether the open client is a GUI one (see _gui_mode)
         self._fell_back = False
@@ -161,6 +199,9 @@ class BulletWorld:
         with quiet_native_output():  # "argv[0]=" on every connection
             self._bc = BulletClient(connection_mode=pybullet.GUI if self.gui else pybullet.DIRECT)
         self._closed = False
+        self._cid = self._bc._client  # for direct pybullet calls (module docstring)
+        self._state: tuple[np.ndarray, np.ndarray] | None = None  # (q, qd) of this state
+        self._dynamics: dict[str, np.ndarray] = {}  # M, h at that state
         if self.gui:
             global _gui_world
             _gui_world = weakref.ref(self)
@@ -173,6 +214,8 @@ class BulletWorld:
         self.joint_indices = self._find_joints(self.robots[0])
         self._link_index = self._find_links(self.robots[0])
         self.human_bones = [self._add_capsule(c) for c in self.human_capsules]
+        self._bone_axes: tuple[np.ndarray, np.ndarray] | None = None  # (centres, z axes)
+        self._hulls = _link_capsules(self._urdf_path(), self._link_index)
         self.loads = [self._add_load() for _ in range(cfg["n_loads"])]
         for xy in cfg["stations"].values():
             self._add_station_marker(xy)
@@ -186,8 +229,12 @@ class BulletWorld:
         )
         self.floor = bc.createMultiBody(0, col, vis, [0.0, 0.0, 0.0])
 
+    @staticmethod
+    def _urdf_path():
+        return resources.files("hri_envs") / "assets" / ROBOT_URDF
+
     def _load_robot(self) -> int:
-        path = resources.files("hri_envs") / "assets" / ROBOT_URDF
+        path = self._urdf_path()
         if not path.is_file():
             raise ConfigurationError(f"robot URDF not found: {path}")
         flags = pybullet.URDF_USE_INERTIA_FROM_FILE
@@ -249,6 +296,8 @@ class BulletWorld:
     def reset_robots(self, q: np.ndarray, qd: np.ndarray) -> None:
         """Set joint positions and velocities of every robot, (N, 8) each."""
         q, qd = self._check_joint_array(q, "q"), self._check_joint_array(qd, "qd")
+        self._state = None
+        self._dynamics = {}
         for body, qi, qdi in zip(self.robots, q, qd, strict=True):
             for j, qj, qdj in zip(self.joint_indices, qi, qdi, strict=True):
                 self._bc.resetJointState(body, j, qj, qdj)
@@ -259,72 +308,153 @@ class BulletWorld:
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Measured joint positions and velocities, (N, 8) each."""
+        if self._state is None:
+            self._state = self._read_state()
+        q, qd = self._state
+        return q.copy(), qd.copy()
+
+    def _read_state(self) -> tuple[np.ndarray, np.ndarray]:
+        get, idx, cid = pybullet.getJointStates, self.joint_indices, self._cid
         q = np.empty((self.n_robots, 8))
         qd = np.empty((self.n_robots, 8))
         for i, body in enumerate(self.robots):
-            states = self._bc.getJointStates(body, self.joint_indices)
+            states = get(body, idx, physicsClientId=cid)
             q[i] = [s[0] for s in states]
             qd[i] = [s[1] for s in states]
         return q, qd
 
+    def _at_state(self, q: np.ndarray, qd: np.ndarray | None = None) -> bool:
+        """Whether q (and qd) are the cached current state, so its memo applies."""
+        if self._state is None:
+            return False
+        return np.array_equal(q, self._state[0]) and (
+            qd is None or np.array_equal(qd, self._state[1]))
+
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """M(q) per robot, (N, 8, 8)."""
         q = self._check_joint_array(q, "q")
-        return np.array(
-            [self._bc.calculateMassMatrix(b, qi.tolist()) for b, qi in zip(self.robots, q)]
-        )
+        if self._at_state(q) and "M" in self._dynamics:
+            return self._dynamics["M"].copy()
+        mass, cid = pybullet.calculateMassMatrix, self._cid
+        out = np.array([mass(b, qi.tolist(), physicsClientId=cid)
+                        for b, qi in zip(self.robots, q)])
+        if self._at_state(q):
+            self._dynamics["M"] = out.copy()
+        return out
 
     def bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """h(q, qd) = C qd + F qd + g per robot, (N, 8)."""
-        return self.inverse_dynamics(q, qd, np.zeros_like(qd))
+        q, qd = self._check_joint_array(q, "q"), self._check_joint_array(qd, "qd")
+        if self._at_state(q, qd) and "h" in self._dynamics:
+            return self._dynamics["h"].copy()
+        out = self._inverse_dynamics(q, qd, np.zeros_like(qd))
+        if self._at_state(q, qd):
+            self._dynamics["h"] = out.copy()
+        return out
 
     def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """Motor torques M qdd + C qd + F qd + g that give qdd, (N, 8)."""
         q = self._check_joint_array(q, "q")
         qd = self._check_joint_array(qd, "qd")
         qdd = self._check_joint_array(qdd, "qdd")
-        tau = np.array(
-            [
-                self._bc.calculateInverseDynamics(b, qi.tolist(), qdi.tolist(), qddi.tolist())
-                for b, qi, qdi, qddi in zip(self.robots, q, qd, qdd)
-            ]
-        )
+        return self._inverse_dynamics(q, qd, qdd)
+
+    def _inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        inv, cid = pybullet.calculateInverseDynamics, self._cid
+        tau = np.array([
+            inv(b, qi, qdi, qddi, physicsClientId=cid)
+            for b, qi, qdi, qddi in zip(self.robots, q.tolist(), qd.tolist(), qdd.tolist())
+        ])
         return tau + self.friction * qd
 
     def run_inner_loop(self, qdd_ref: np.ndarray, n_steps: int) -> InnerLoopReport:
-        """Track ``qdd_ref`` (N, 8) for ``n_steps`` physics steps with computed torque."""
+        """Track ``qdd_ref`` (N, 8) for ``n_steps`` physics steps with computed torque.
+
+        In the ideal-actuator mode the period is one exact step of n_steps * dt
+        (module docstring); ``saturated`` then counts each clipped joint n_steps times.
+        """
         qdd_ref = self._check_joint_array(qdd_ref, "qdd_ref")
         if n_steps < 1:
             raise ConfigurationError(f"n_steps must be >= 1, got {n_steps}")
-        saturated = np.zeros((self.n_robots, 8), dtype=int)
-        _, qd_start = self.joint_state()
-        tau = np.zeros((self.n_robots, 8))
-        for _ in range(n_steps):
-            q, qd = self.joint_state()
-            tau = self.inverse_dynamics(q, qd, qdd_ref)
-            clipped = np.clip(tau, -self.tau_max, self.tau_max)
-            saturated += np.abs(clipped - tau) > 0.0
-            tau = clipped
-            applied = tau - self.friction * qd
-            for body, tau_i in zip(self.robots, applied):
-                self._bc.setJointMotorControlArray(
-                    body, self.joint_indices, pybullet.TORQUE_CONTROL, forces=tau_i.tolist()
-                )
-            self._bc.stepSimulation()
-        _, qd_end = self.joint_state()
-        qdd_measured = (qd_end - qd_start) / (n_steps * self.dt)
-        return InnerLoopReport(torques=tau, saturated=saturated, qdd_measured=qdd_measured)
+        if self.fidelity == "ideal":
+            return self._ideal_period(qdd_ref, n_steps)
+        # Plain floats per physics step: the same IEEE operations as the array form
+        # tau = ID(q, qd, qdd_ref) + F qd, clip, applied = clip - F qd, without ~10 numpy
+        # calls on 24 numbers per step.
+        q, qd = self.joint_state()
+        qd_start = qd
+        refs, friction = qdd_ref.tolist(), self.friction.tolist()
+        tau_max = self.tau_max.tolist()
+        tau_min = [-t for t in tau_max]
+        get, inv = pybullet.getJointStates, pybullet.calculateInverseDynamics
+        motor, step, cid = pybullet.setJointMotorControlArray, pybullet.stepSimulation, self._cid
+        torque_mode, idx, joints = pybullet.TORQUE_CONTROL, self.joint_indices, range(8)
+        saturated = [[0] * 8 for _ in self.robots]
+        torques = [[0.0] * 8 for _ in self.robots]
+        q_rows, qd_rows = q.tolist(), qd.tolist()
+        for k in range(n_steps):
+            for i, body in enumerate(self.robots):
+                if k:
+                    states = get(body, idx, physicsClientId=cid)
+                    q_i, qd_i = [s[0] for s in states], [s[1] for s in states]
+                else:
+                    q_i, qd_i = q_rows[i], qd_rows[i]
+                tau = inv(body, q_i, qd_i, refs[i], physicsClientId=cid)
+                sat, out, applied = saturated[i], torques[i], [0.0] * 8
+                for j in joints:
+                    felt = friction[j] * qd_i[j]
+                    t = tau[j] + felt
+                    c = min(max(t, tau_min[j]), tau_max[j])
+                    if c != t:
+                        sat[j] += 1
+                    out[j] = c
+                    applied[j] = c - felt
+                motor(body, idx, torque_mode, forces=applied, physicsClientId=cid)
+            step(physicsClientId=cid)
+        self._dynamics = {}
+        self._state = self._read_state()
+        qdd_measured = (self._state[1] - qd_start) / (n_steps * self.dt)
+        return InnerLoopReport(torques=np.array(torques), saturated=np.array(saturated),
+                               qdd_measured=qdd_measured)
+
+    def _ideal_period(self, qdd_ref: np.ndarray, n_steps: int) -> InnerLoopReport:
+        """One control period with ideal actuators: exact integration of the acceleration
+        that the clipped computed torque gives at the period's start."""
+        q, qd = self.joint_state()
+        tau = self._inverse_dynamics(q, qd, qdd_ref)  # the paper loop's first torque
+        clipped = np.clip(tau, -self.tau_max, self.tau_max)
+        hit = np.abs(clipped - tau) > 0.0
+        qdd = qdd_ref
+        if hit.any():  # the acceleration the clipped torques give: M qdd = tau - h
+            mass, h = self.mass_matrix(q), self.bias(q, qd)
+            qdd = np.linalg.solve(mass, (clipped - h)[..., None])[..., 0]
+        period = n_steps * self.dt
+        q_new = q + qd * period + (0.5 * period * period) * qdd
+        qd_new = qd + qdd * period
+        reset, idx, cid = pybullet.resetJointStatesMultiDof, self.joint_indices, self._cid
+        for body, qi, qdi in zip(self.robots, q_new.tolist(), qd_new.tolist()):
+            reset(body, idx, [[v] for v in qi], [[v] for v in qdi], physicsClientId=cid)
+        self._dynamics = {}
+        self._state = (q_new, qd_new)
+        return InnerLoopReport(torques=clipped, saturated=hit.astype(int) * n_steps,
+                               qdd_measured=qdd.copy())
 
     # ------------------------------------------------------------------ human and load
     def set_human_points(self, points: np.ndarray) -> None:
         """Pose the human's capsules on the skeleton ``points`` (n_o, 3)."""
-        points = np.asarray(points, dtype=float)
-        a, b = points[self._bone_i], points[self._bone_j]
-        centres, quats = ((a + b) / 2).tolist(), _z_to(b - a).tolist()
-        for body, centre, quat in zip(self.human_bones, centres, quats, strict=True):
-            self._bc.resetBasePositionAndOrientation(body, centre, quat)
+        points = np.ascontiguousarray(points, dtype=float)
+        if _capsule_poses is not None:
+            centres, quats, axes = _capsule_poses(points, self._bone_i, self._bone_j)
+        else:
+            centres, quats, axes = _capsule_poses_numpy(points, self._bone_i, self._bone_j)
+        reset, cid = pybullet.resetBasePositionAndOrientation, self._cid
+        for body, centre, quat in zip(self.human_bones, centres.tolist(), quats.tolist(),
+                                      strict=True):
+            reset(body, centre, quat, physicsClientId=cid)
+        self._bone_axes = (centres, axes)
 
     def hide_human(self) -> None:
+        self._bone_axes = None
         for body in self.human_bones:
             self._bc.resetBasePositionAndOrientation(body, HIDDEN_POSITION, (0, 0, 0, 1))
 
@@ -332,24 +462,106 @@ class BulletWorld:
         self, index: int, position: np.ndarray, quaternion: Sequence[float] = (0, 0, 0, 1)
     ) -> None:
         """Place load ``index``; loads are kinematic: their weight is not simulated."""
-        self._bc.resetBasePositionAndOrientation(
-            self.loads[index], np.asarray(position, dtype=float), quaternion
-        )
+        pybullet.resetBasePositionAndOrientation(
+            self.loads[index], np.asarray(position, dtype=float).tolist(), quaternion,
+            physicsClientId=self._cid)
 
-    def min_human_robot_distance(self, robots: Sequence[int] | None = None) -> float:
+    def min_human_robot_distance(
+        self, robots: Sequence[int] | None = None, *,
+        link_pos: np.ndarray | None = None, link_rot: np.ndarray | None = None,
+    ) -> float:
         """True geometric distance between the human's capsules and robot links (m).
 
         Over every robot, or the given robot indices only. Negative values are
         penetration depths; ``inf`` when there is no human.
+
+        With the robots' URDF link frames ``link_pos`` (N, 10, 3) and ``link_rot``
+        (N, 10, 3, 3) (LINK_NAMES order, as hri_envs.kinematics gives them) the same
+        value costs a few (bone, link) queries instead of every (bone, robot) one: a
+        pair's distance is at least that between the capsule's axis and the axis of a
+        capsule holding the link's collision primitive (or its bounding sphere), less
+        both radii and DISTANCE_BOUND_SLACK, so the pairs are queried in the order of
+        that bound until the bound passes the best distance found (a link query returns
+        the very number of the whole-body query).
         """
         bodies = self.robots if robots is None else [self.robots[i] for i in robots]
+        closest, cid = pybullet.getClosestPoints, self._cid
+        if link_pos is None or link_rot is None or self._bone_axes is None \
+                or not self.human_bones:
+            best = np.inf
+            for bone in self.human_bones:
+                for robot in bodies:
+                    pts = closest(bone, robot, MAX_DISTANCE_QUERY, physicsClientId=cid)
+                    if pts:
+                        best = min(best, min(pt[8] for pt in pts))
+            return float(best)
+        rows = list(range(self.n_robots)) if robots is None else list(robots)
+        bound = self._distance_bounds(np.asarray(link_pos, dtype=float)[rows],
+                                      np.asarray(link_rot, dtype=float)[rows])
+        flat = bound.ravel()
+        order = np.argsort(flat, kind="stable")
+        n_k = len(self._hulls[0])
+        n_pairs = len(rows) * n_k
         best = np.inf
-        for bone in self.human_bones:
-            for robot in bodies:
-                pts = self._bc.getClosestPoints(bone, robot, MAX_DISTANCE_QUERY)
-                if pts:
-                    best = min(best, min(pt[8] for pt in pts))
+        for k, lb in zip(order.tolist(), flat[order].tolist(), strict=True):
+            if lb >= best or lb > MAX_DISTANCE_QUERY:
+                break
+            bone, rest = divmod(k, n_pairs)
+            robot, link = divmod(rest, n_k)
+            pts = closest(self.human_bones[bone], self.robots[rows[robot]], MAX_DISTANCE_QUERY,
+                          linkIndexB=int(self._hulls[0][link]), physicsClientId=cid)
+            if pts:
+                best = min(best, min(pt[8] for pt in pts))
         return float(best)
+
+    def _distance_bounds(self, link_pos: np.ndarray, link_rot: np.ndarray,
+                         slack: float = DISTANCE_BOUND_SLACK) -> np.ndarray:
+        """Lower bounds (bones, robots, links) on the (bone, link) surface distances."""
+        _, frame, centre, axis, half, radius = self._hulls
+        mid, bone_axis = self._bone_axes
+        if _distance_bounds_kernel is not None:
+            return _distance_bounds_kernel(
+                np.ascontiguousarray(link_pos), np.ascontiguousarray(link_rot), frame, centre,
+                axis, half, radius, mid, bone_axis, self._bone_half, self._bone_radius, slack)
+        return self._distance_bounds_numpy(link_pos, link_rot, slack)
+
+    def _distance_bounds_numpy(self, link_pos: np.ndarray, link_rot: np.ndarray,
+                               slack: float = DISTANCE_BOUND_SLACK) -> np.ndarray:
+        """The reference form of _distance_bounds (segment distances as arrays)."""
+        _, frame, centre, axis, half, radius = self._hulls
+        rot = link_rot[:, frame]
+        w = np.einsum("nkab,kb->nka", rot, axis) * half[:, None]
+        p2 = (link_pos[:, frame] + np.einsum("nkab,kb->nka", rot, centre) - w)[None]
+        d2 = (2.0 * w)[None]
+        mid, bone_axis = self._bone_axes
+        hb = (self._bone_half[:, None] * bone_axis)[:, None, None]
+        p1, d1 = mid[:, None, None] - hb, 2.0 * hb
+        r = p1 - p2
+        dot = lambda x, y: np.einsum("...a,...a->...", x, y)  # noqa: E731
+        a, e, f, c, b = dot(d1, d1), dot(d2, d2), dot(d2, r), dot(d1, r), dot(d1, d2)
+        a, e, c, b = np.broadcast_arrays(a, e, c, b)
+        eps = 1e-18
+        with np.errstate(divide="ignore", invalid="ignore"):
+            denom = a * e - b * b
+            s = np.where(denom > 0.0, np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
+            t = (b * s + f) / e
+            s = np.where(t < 0.0, np.clip(-c / a, 0.0, 1.0),
+                         np.where(t > 1.0, np.clip((b - c) / a, 0.0, 1.0), s))
+            t = np.clip(t, 0.0, 1.0)
+            # degenerate segments (points)
+            s = np.where(e <= eps, np.clip(-c / a, 0.0, 1.0), s)
+            t = np.where(e <= eps, 0.0, t)
+            t = np.where(a <= eps, np.clip(f / e, 0.0, 1.0), t)
+            s = np.where(a <= eps, 0.0, s)
+            both = (a <= eps) & (e <= eps)
+            s, t = np.where(both, 0.0, s), np.where(both, 0.0, t)
+        gap = np.linalg.norm(r + s[..., None] * d1 - t[..., None] * d2, axis=-1)
+        # the bounding sphere (centre, hypot(half, radius)) is tighter off the ends
+        rel = p2 + 0.5 * d2 - p1
+        along = np.clip(dot(rel, d1) / np.maximum(a, eps), 0.0, 1.0)
+        to_centre = np.linalg.norm(rel - along[..., None] * d1, axis=-1)
+        bound = np.maximum(gap - radius, to_centre - np.hypot(half, radius))
+        return bound - (self._bone_radius[:, None, None] + slack)
 
     # ------------------------------------------------------------------ rendering
     def render(self, camera: CameraSpec = CameraSpec()) -> np.ndarray:
@@ -386,6 +598,7 @@ class BulletWorld:
         if not self._closed:
             self._bc.disconnect()
             self._closed = True
+            self._state, self._dynamics = None, {}
 
     def reopen(self) -> None:
         """Reconnect a closed world: a new client with the same scene (a no-op when open)."""
@@ -427,6 +640,52 @@ class BulletWorld:
         return arr
 
 
+def _link_capsules(urdf, link_index: dict[str, int]) -> tuple[np.ndarray, ...]:
+    """Capsules holding the robot's collision primitives, from the URDF: PyBullet link
+    index, LINK_NAMES index of the link frame, then in that frame the axis centre (K, 3),
+    unit axis (K, 3), half-length (K,) and radius (K,). A cylinder is its own capsule's
+    core; a box's capsule runs along its longest edge."""
+    pb, frame, centre, axis, half, radius = [], [], [], [], [], []
+    for link in ET.fromstring(urdf.read_text()).iter("link"):
+        for col in link.iter("collision"):
+            origin = col.find("origin")
+            xyz = [0.0, 0.0, 0.0] if origin is None else \
+                [float(v) for v in origin.get("xyz", "0 0 0").split()]
+            rpy = [0.0, 0.0, 0.0] if origin is None else \
+                [float(v) for v in origin.get("rpy", "0 0 0").split()]
+            geom = col.find("geometry")
+            box, cyl = geom.find("box"), geom.find("cylinder")
+            if box is not None:
+                size = np.array([float(v) for v in box.get("size").split()])
+                k = int(np.argmax(size))
+                local_axis = np.eye(3)[k]
+                h = 0.5 * size[k]
+                r = 0.5 * float(np.linalg.norm(np.delete(size, k)))
+            elif cyl is not None:
+                local_axis = np.array([0.0, 0.0, 1.0])
+                h, r = 0.5 * float(cyl.get("length")), float(cyl.get("radius"))
+            else:
+                raise ConfigurationError(f"unsupported collision geometry in link "
+                                         f"{link.get('name')!r} of the robot URDF")
+            pb.append(link_index[link.get("name")])
+            frame.append(LINK_NAMES.index(link.get("name")))
+            centre.append(xyz)
+            axis.append(_rpy_matrix(rpy) @ local_axis)
+            half.append(h)
+            radius.append(r)
+    return (np.array(pb, dtype=int), np.array(frame, dtype=int), np.array(centre, dtype=float),
+            np.array(axis, dtype=float), np.array(half, dtype=float),
+            np.array(radius, dtype=float))
+
+
+def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
+    """URDF origin rotation: Rz(yaw) Ry(pitch) Rx(roll)."""
+    (cr, cp, cy), (sr, sp, sy) = np.cos(rpy), np.sin(rpy)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
 # The one GUI world of the process: PyBullet allows a single GUI connection per process.
 _gui_world: weakref.ref[BulletWorld] | None = None
 
@@ -463,6 +722,17 @@ def _display_available() -> bool:
     if not sys.platform.startswith("linux"):
         return True
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _capsule_poses_numpy(points: np.ndarray, bone_i: np.ndarray,
+                         bone_j: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres, quaternions and z axes of the bones: the reference of
+    hri_envs.sim_kernels.capsule_poses."""
+    a, b = points[bone_i], points[bone_j]
+    centres, quats = (a + b) / 2, _z_to(b - a)
+    x, y, z, w = quats.T  # the capsules' axes: the quaternions' image of z
+    axes = np.column_stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+    return centres, quats, axes
 
 
 def _z_to(directions: np.ndarray) -> np.ndarray:

@@ -1,0 +1,120 @@
+"""Compiled geometry of hri_envs.sim's per-tick work (no pybullet here).
+
+The capsule poses of the human's bones (centres, quaternions rotating z onto each bone,
+and the resulting axes) and the lower bounds that prune the human-robot distance
+queries, as loops: the numpy forms in hri_envs.sim (``_z_to``, ``_distance_bounds``)
+are the reference the tests hold these to. Compiled on first use (numba, cache=True).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def capsule_poses(points, bone_i, bone_j):
+    """Centres (B, 3), quaternions (x, y, z, w) (B, 4) and z axes (B, 3) of the bones."""
+    n_b = bone_i.shape[0]
+    centres = np.empty((n_b, 3))
+    quats = np.empty((n_b, 4))
+    axes = np.empty((n_b, 3))
+    for k in range(n_b):
+        a, b = points[bone_i[k]], points[bone_j[k]]
+        dx, dy, dz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+        for c in range(3):
+            centres[k, c] = (a[c] + b[c]) / 2
+        norm = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-12)
+        dx, dy, dz = dx / norm, dy / norm, dz / norm
+        x, y, z, w = -dy, dx, 0.0, 1.0 + dz  # the half-way rotation from z to d
+        if w < 1e-9:  # d = -z: a half turn about x
+            x, y, z, w = 1.0, 0.0, 0.0, 0.0
+        qn = math.sqrt(x * x + y * y + z * z + w * w)
+        x, y, z, w = x / qn, y / qn, z / qn, w / qn
+        quats[k, 0], quats[k, 1], quats[k, 2], quats[k, 3] = x, y, z, w
+        axes[k, 0] = 2 * (x * z + w * y)
+        axes[k, 1] = 2 * (y * z - w * x)
+        axes[k, 2] = 1 - 2 * (x * x + y * y)
+    return centres, quats, axes
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _clamp01(x):
+    return min(max(x, 0.0), 1.0)
+
+
+@njit(cache=True, nogil=True)
+def segment_distance(p1x, p1y, p1z, d1x, d1y, d1z, p2x, p2y, p2z, d2x, d2y, d2z):
+    """Distance between the segments p1 + s d1 and p2 + t d2, s, t in [0, 1] (Ericson,
+    Real-Time Collision Detection, 5.1.9)."""
+    rx, ry, rz = p1x - p2x, p1y - p2y, p1z - p2z
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
+    eps = 1e-18
+    if a <= eps and e <= eps:
+        s = t = 0.0
+    elif a <= eps:
+        s, t = 0.0, _clamp01(f / e)
+    else:
+        c = d1x * rx + d1y * ry + d1z * rz
+        if e <= eps:
+            s, t = _clamp01(-c / a), 0.0
+        else:
+            b = d1x * d2x + d1y * d2y + d1z * d2z
+            denom = a * e - b * b
+            s = _clamp01((b * f - c * e) / denom) if denom > 0.0 else 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                s, t = _clamp01(-c / a), 0.0
+            elif t > 1.0:
+                s, t = _clamp01((b - c) / a), 1.0
+    gx = rx + s * d1x - t * d2x
+    gy = ry + s * d1y - t * d2y
+    gz = rz + s * d1z - t * d2z
+    return math.sqrt(gx * gx + gy * gy + gz * gz)
+
+
+@njit(cache=True, nogil=True)
+def distance_bounds(link_pos, link_rot, frame, centre, axis, half, radius, mid, bone_axis,
+                    bone_half, bone_radius, slack):
+    """Lower bounds (B, R, K) on the (bone, robot link) surface distances: the distance
+    between the capsule's axis and the axis of a capsule that holds the link's collision
+    primitive less its radius, or to the primitive's bounding sphere less its radius,
+    whichever is larger, less the bone's radius and the slack."""
+    n_b, n_r, n_k = mid.shape[0], link_pos.shape[0], frame.shape[0]
+    out = np.empty((n_b, n_r, n_k))
+    start = np.empty((n_r, n_k, 3))  # the link capsules' axes: start + (0..1) * span
+    span = np.empty((n_r, n_k, 3))
+    for r in range(n_r):
+        for k in range(n_k):
+            f = frame[k]
+            for c in range(3):
+                o = link_pos[r, f, c] + (link_rot[r, f, c, 0] * centre[k, 0]
+                                         + link_rot[r, f, c, 1] * centre[k, 1]
+                                         + link_rot[r, f, c, 2] * centre[k, 2])
+                w = (link_rot[r, f, c, 0] * axis[k, 0] + link_rot[r, f, c, 1] * axis[k, 1]
+                     + link_rot[r, f, c, 2] * axis[k, 2]) * half[k]
+                start[r, k, c] = o - w
+                span[r, k, c] = 2.0 * w
+    for b in range(n_b):
+        hb = bone_half[b]
+        p1x, p1y, p1z = mid[b, 0] - hb * bone_axis[b, 0], mid[b, 1] - hb * bone_axis[b, 1], \
+            mid[b, 2] - hb * bone_axis[b, 2]
+        d1x, d1y, d1z = 2.0 * hb * bone_axis[b, 0], 2.0 * hb * bone_axis[b, 1], \
+            2.0 * hb * bone_axis[b, 2]
+        for r in range(n_r):
+            for k in range(n_k):
+                gap = segment_distance(p1x, p1y, p1z, d1x, d1y, d1z,
+                                       start[r, k, 0], start[r, k, 1], start[r, k, 2],
+                                       span[r, k, 0], span[r, k, 1], span[r, k, 2])
+                # the bounding sphere (centre, hypot(half, radius)) is tighter off the ends
+                to_centre = segment_distance(
+                    p1x, p1y, p1z, d1x, d1y, d1z, start[r, k, 0] + 0.5 * span[r, k, 0],
+                    start[r, k, 1] + 0.5 * span[r, k, 1], start[r, k, 2] + 0.5 * span[r, k, 2],
+                    0.0, 0.0, 0.0)
+                out[b, r, k] = max(gap - radius[k], to_centre - math.hypot(half[k], radius[k])) \
+                    - (bone_radius[b] + slack)
+    return out
