@@ -24,7 +24,7 @@ import scipy.linalg
 
 from shields.barriers import field_rate, field_rows
 from shields.cbf import CBFParams, build_hard_rows, identity_basis, null_space_basis
-from shields.filter import SafetyFilter, evaluate_fields
+from shields.filter import SafetyFilter, evaluate_tick_fields
 from shields.qp import QpsolversSolve, build_qp
 from shields.state import ShieldState
 
@@ -67,7 +67,7 @@ def with_field_min(state: ShieldState, offset: float) -> ShieldState:
     """Place F_min just below the state's field so the safety row matters."""
     from dataclasses import replace
 
-    return replace(state, field_min=evaluate_fields(state).total.value - offset)
+    return replace(state, field_min=evaluate_tick_fields(state).total.value - offset)
 
 
 def stats_us(samples: list[float]) -> str:
@@ -83,7 +83,7 @@ def bench_filter(states: list[ShieldState], rng: np.random.Generator) -> list:
         delta_u = rng.uniform(-1, 1, (N, J)) * DU_MAX
         results.append(shield.filter(state, c_ddot, delta_u))
         t = time.perf_counter()
-        evaluate_fields(state)
+        evaluate_tick_fields(state)
         field_t.append(time.perf_counter() - t)
     total = [r.report.filter_time_s for r in results]
     solve = [r.report.solve_time_s for r in results]
@@ -122,7 +122,7 @@ def bench_unreduced(states: list[ShieldState], rng: np.random.Generator) -> None
     worst = 0.0
     for state in states:
         c_ddot, delta_u = float(rng.uniform(-5, 5)), rng.uniform(-1, 1, (N, J)) * DU_MAX
-        fs = evaluate_fields(state)
+        fs = evaluate_tick_fields(state)
         rates = [field_rate(state, f) for f in (fs.total, fs.frozen, fs.lower)]
         actions = {}
         for form in ("reduced", "unreduced"):

@@ -79,23 +79,24 @@ class _NoHuman:
     w: float
 
 
-def evaluate_fields(state: ShieldState) -> FieldSet:
-    """Default :data:`FieldsFn`: the env's real field if it attached one, the two frozen
-    ones from :func:`shields.field.evaluate_field`."""
+def evaluate_tick_fields(state: ShieldState) -> FieldSet:
+    """Default :data:`FieldsFn`: the env's real field if it attached one, and the frozen
+    gated and ungated fields from one :func:`shields.field.evaluate_fields` call (they
+    share their geometry)."""
     if state.human_p.shape[0] == 0:
         zeros = np.zeros_like(state.seg_p0)
         empty = _NoHuman(math.inf, zeros, zeros, 0.0)
         return FieldSet(empty, empty, empty)
-    from shields.field import evaluate_field  # local: keeps this module importable alone
+    from shields.field import evaluate_fields  # local: keeps this module importable alone
 
-    seg = (state.seg_p0, state.seg_p1, state.seg_v0, state.seg_v1)
-    kw = {"m_h": state.m_h, "f_min": state.f_min}
-    total = state.field if state.field is not None else evaluate_field(
-        *seg, state.human_p, state.human_v, state.human_a, **kw)
     still = np.zeros_like(state.human_v)
-    frozen = evaluate_field(*seg, state.human_p, still, still, **kw)
-    lower = evaluate_field(*seg, state.human_p, still, still, gated=False, **kw)
-    return FieldSet(total, frozen, lower)
+    variants = [(still, still, True), (still, still, False)]
+    if state.field is None:
+        variants.insert(0, (state.human_v, state.human_a, True))
+    fields = evaluate_fields(state.seg_p0, state.seg_p1, state.seg_v0, state.seg_v1,
+                             state.human_p, tuple(variants), m_h=state.m_h, f_min=state.f_min)
+    total = state.field if state.field is not None else fields[0]
+    return FieldSet(total, fields[-2], fields[-1])
 
 
 @dataclass(frozen=True)
@@ -185,7 +186,7 @@ class SafetyFilter:
         solve: in place of the chain of qpsolvers backends (``CBFParams.solvers``), one
             solve function ``ShieldQP -> x | None`` (reported as "injected") or a chain of
             ``(name, function)`` pairs, tried in order; whatever they return is checked.
-        fields: ``ShieldState -> FieldSet``; default :func:`evaluate_fields`.
+        fields: ``ShieldState -> FieldSet``; default :func:`evaluate_tick_fields`.
     """
 
     def __init__(
@@ -205,7 +206,7 @@ class SafetyFilter:
             self._solvers = [(str(name), fn) for name, fn in solve]
             if not self._solvers or not all(callable(fn) for _, fn in self._solvers):
                 raise ShieldConfigError("solve must be a function or (name, function) pairs")
-        self._fields = fields if fields is not None else evaluate_fields
+        self._fields = fields if fields is not None else evaluate_tick_fields
         self._cost: dict[int, np.ndarray] = {}     # P depends only on the QP size
         self._checked_dt: float | None = None
         self._checked_field: tuple[float, float] | None = None
