@@ -224,10 +224,9 @@ def evaluate_field(
     """
     prm = _params(m_h, f_min, nodes, chunk_width)
     if backend == "numba" and _field_kernel is not None:
-        seg = _segment_rows(seg_p0, seg_p1, seg_v0, seg_v1)
-        return _compiled(seg, (seg_p0, seg_p1, seg_v0, seg_v1),
-                         _human_rows(human_p, human_v, human_a)[None], prm, [bool(gated)],
-                         [0])[0]
+        seg = _segments(seg_p0, seg_p1, seg_v0, seg_v1)
+        hp, hv, ha = _humans(human_p, human_v, human_a)
+        return _compiled(seg, hp, hv[None], ha[None], prm, _GATED[bool(gated)], _ONE_TWIN)[0]
     if backend not in BACKENDS:
         raise ShieldConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
     seg, hum = _inputs((seg_p0, seg_p1, seg_v0, seg_v1), (human_p, human_v, human_a), _SEG)
@@ -285,40 +284,64 @@ def evaluate_fields(
                                backend=backend) for v, a, g in variants]
     if not variants:
         return []
-    arrays = (seg_p0, seg_p1, seg_v0, seg_v1)
-    seg = _segment_rows(*arrays)
-    rows = [_human_rows(human_p, v, a) for v, a, _ in variants]
-    twin = [next(k for k in range(i + 1) if k == i or np.array_equal(rows[k], rows[i]))
-            for i in range(len(rows))]
-    return _compiled(seg, arrays, np.stack(rows), prm, [bool(g) for _, _, g in variants],
-                     twin)
+    seg = _segments(seg_p0, seg_p1, seg_v0, seg_v1)
+    rows = [_humans(human_p, v, a) for v, a, _ in variants]
+    # twins: the first variant with the same velocities and accelerations (the same
+    # objects, or equal arrays)
+    twin = [next(k for k in range(i + 1) if k == i or (
+        variants[k][0] is variants[i][0] and variants[k][1] is variants[i][1]) or (
+        np.array_equal(rows[k][1], rows[i][1]) and np.array_equal(rows[k][2], rows[i][2])))
+        for i in range(len(rows))]
+    hv = np.stack([r[1] for r in rows]) if len(rows) > 1 else rows[0][1][None]
+    ha = np.stack([r[2] for r in rows]) if len(rows) > 1 else rows[0][2][None]
+    return _compiled(seg, rows[0][0], hv, ha, prm,
+                     np.array([bool(g) for _, _, g in variants], dtype=np.bool_),
+                     np.array(twin, dtype=np.int64))
 
 
-def _segment_rows(p0, p1, v0, v1) -> np.ndarray:
-    """(N, L, 12): p0, p1, v0, v1 side by side, validated as _inputs does."""
+def _contiguous(arrays: tuple, shape: tuple[int, ...]) -> bool:
+    """Whether every array is a C-contiguous float64 ndarray of the shape (the kernel's
+    inputs as they are)."""
+    for a in arrays:
+        if type(a) is not np.ndarray or a.dtype != _FLOAT or a.shape != shape \
+                or not a.flags.c_contiguous:
+            return False
+    return True
+
+
+def _segments(p0, p1, v0, v1) -> tuple[np.ndarray, ...]:
+    """p0, p1, v0, v1 as C-contiguous float64 (N, L, 3) arrays, validated as _inputs
+    validates them."""
     shape = getattr(p0, "shape", None)
-    if shape is not None and len(shape) == 3 and shape[2] == 3 and 0 not in shape and all(
-            type(a) is np.ndarray and a.dtype == np.float64 and a.shape == shape
-            for a in (p0, p1, v0, v1)):
-        return np.concatenate((p0, p1, v0, v1), axis=-1)
-    names = _SEG
+    if shape is not None and len(shape) == 3 and shape[2] == 3 and 0 not in shape \
+            and _contiguous((p0, p1, v0, v1), shape):
+        return p0, p1, v0, v1
     shape = getattr(p0, "shape", None) or np.shape(p0)
     if len(shape) != 3 or shape[2] != 3 or 0 in shape:
         raise ShieldConfigError(f"seg_p0 must have shape (N, L, 3), N, L >= 1, got {shape}")
-    return _stacked(names, (p0, p1, v0, v1), shape, side_by_side=True)
+    rows = _stacked(_SEG, (p0, p1, v0, v1), shape, side_by_side=True)
+    return tuple(np.ascontiguousarray(rows[..., 3 * k: 3 * k + 3]) for k in range(4))
 
 
-def _human_rows(p, v, a) -> np.ndarray:
-    """(n_o, 9): p, v, a side by side, validated as _inputs does."""
+def _humans(p, v, a) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """human p, v, a as C-contiguous float64 (n_o, 3) arrays, validated as _inputs
+    validates them."""
     shape = getattr(p, "shape", None)
-    if shape is not None and len(shape) == 2 and shape[1] == 3 and shape[0] and all(
-            type(x) is np.ndarray and x.dtype == np.float64 and x.shape == shape
-            for x in (p, v, a)):
-        return np.concatenate((p, v, a), axis=-1)
+    if shape is not None and len(shape) == 2 and shape[1] == 3 and shape[0] \
+            and _contiguous((p, v, a), shape):
+        return p, v, a
     shape = getattr(p, "shape", None) or np.shape(p)
     if len(shape) != 2 or shape[1] != 3 or shape[0] == 0:
         raise ShieldConfigError(f"human_p must have shape (n_o, 3), n_o >= 1, got {shape}")
-    return _stacked(_HUM, (p, v, a), shape, side_by_side=True)
+    rows = _stacked(_HUM, (p, v, a), shape, side_by_side=True)
+    return tuple(np.ascontiguousarray(rows[:, 3 * k: 3 * k + 3]) for k in range(3))
+
+
+_FLOAT = np.dtype(np.float64)
+_GATED = {flag: np.array([flag]) for flag in (True, False)}
+_ONE_TWIN = np.zeros(1, dtype=np.int64)
+for _a in (*_GATED.values(), _ONE_TWIN):
+    _a.flags.writeable = False
 
 
 @lru_cache(maxsize=16)
@@ -326,29 +349,34 @@ def _kernel_rule(nodes: int, width: float) -> tuple[np.ndarray, ...]:
     return _rule_tables(nodes, width)
 
 
-def _compiled(seg: np.ndarray, seg_arrays: tuple, hums: np.ndarray, prm: FieldParams,
-              gated: list[bool], twin: list[int]) -> list[FieldEvaluation]:
-    """evaluate_field through the compiled kernel, on rows from _segment_rows and, for
-    each variant, _human_rows (stacked: hums (V, n_o, 9))."""
-    n_v, n_r, n_l = hums.shape[0], seg.shape[0], seg.shape[1]
+def _compiled(seg: tuple[np.ndarray, ...], hp: np.ndarray, hv: np.ndarray, ha: np.ndarray,
+              prm: FieldParams, gated: np.ndarray, twin: np.ndarray) -> list[FieldEvaluation]:
+    """evaluate_field through the compiled kernel, on the arrays of _segments and
+    _humans (the variants' velocities and accelerations stacked: hv, ha (V, n_o, 3))."""
+    n_v, n_r, n_l = hv.shape[0], seg[0].shape[0], seg[0].shape[1]
     x, w, grading = _kernel_rule(prm.nodes, prm.chunk_width)
     per_robot, w_per_robot = np.empty((n_v, n_r)), np.empty((n_v, n_r))
     weights = np.empty((n_v, 2, n_r, n_l, 3))
     counts = np.zeros((n_v, 2), dtype=np.int64)
-    status = _field_kernel(seg, hums, np.array(twin, dtype=np.int64), float(prm.m_h),
-                           float(prm.f_min), np.array(gated, dtype=np.bool_), x, w,
+    status = _field_kernel(seg[0], seg[1], seg[2], seg[3], hp, hv, ha, twin,
+                           float(prm.m_h), float(prm.f_min), gated, x, w,
                            float(prm.chunk_width), grading, per_robot, w_per_robot, weights,
                            counts)
     if status < 0:
-        _check_finite(_SEG, seg_arrays)
+        _check_finite(_SEG, seg)
         for k in range(n_v):
-            _check_finite(_HUM, tuple(hums[k, :, 3 * i: 3 * i + 3] for i in range(3)))
+            _check_finite(_HUM, (hp, hv[k], ha[k]))
     per_robot.flags.writeable = w_per_robot.flags.writeable = False
     weights.flags.writeable = False
-    return [FieldEvaluation(value=math.fsum(per_robot[k].tolist()), per_robot=per_robot[k],
-                            W0=weights[k, 0], W1=weights[k, 1],
-                            w=math.fsum(w_per_robot[k].tolist()), w_per_robot=w_per_robot[k],
-                            params=prm, n_nodes=int(counts[k, 0])) for k in range(n_v)]
+    sums, w_sums, n_nodes = per_robot.tolist(), w_per_robot.tolist(), counts[:, 0].tolist()
+    out = []
+    for k in range(n_v):  # FieldEvaluation's fields, without __init__'s per-field setattr
+        ev = object.__new__(FieldEvaluation)
+        ev.__dict__.update(value=math.fsum(sums[k]), per_robot=per_robot[k],
+                           W0=weights[k, 0], W1=weights[k, 1], w=math.fsum(w_sums[k]),
+                           w_per_robot=w_per_robot[k], params=prm, n_nodes=n_nodes[k])
+        out.append(ev)
+    return out
 
 
 # coef = _TO_ATOMS @ moments of (c2 then) c1 (s^0, s^1, s^2): the weights in W0, then W1,
@@ -369,10 +397,9 @@ def safety_field(
     """F-bar (eq. 19); evaluate_field(...).per_robot holds the F-bar_i of eq. 18."""
     prm = _params(m_h, f_min, nodes, chunk_width)
     if _field_kernel is not None:  # the compiled pass (its rate costs little more)
-        seg = _segment_rows(seg_p0, seg_p1, seg_v0, seg_v1)
-        zeros = np.zeros(np.shape(human_p))
-        return _compiled(seg, (seg_p0, seg_p1, seg_v0, seg_v1),
-                         _human_rows(human_p, human_v, zeros)[None], prm, [True], [0])[0].value
+        seg = _segments(seg_p0, seg_p1, seg_v0, seg_v1)
+        hp, hv, ha = _humans(human_p, human_v, np.zeros(np.shape(human_p)))
+        return _compiled(seg, hp, hv[None], ha[None], prm, _GATED[True], _ONE_TWIN)[0].value
     seg, hum = _inputs((seg_p0, seg_p1, seg_v0, seg_v1),
                        (human_p, human_v, np.zeros(np.shape(human_p))), _SEG)
     return float(_integrate(seg, hum[3:], prm, "value")[0][0].sum())

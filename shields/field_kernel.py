@@ -3,17 +3,21 @@
 The same quadrature rule as shields.field_quadrature (the numpy reference, which the
 tests hold this kernel to): Gauss-Legendre chunks in tau, s = s* + (h/|e|) sinh(tau),
 cut at the grid tau = (k - 1/2) chunk_width and at the robot-speed breakpoints around
-m_h, and the same integrands (eqs. 14-20). Written as loops over segments x human
-points x pieces x chunks x nodes, so nothing is materialised but a few accumulators:
-the numpy version is a fixed sequence of ~120 array calls whose overhead sets its time,
-this one is arithmetic only. Sums run in another order than numpy's, and the pair
-coefficients are formed from differences (r0 = p0 - po) rather than expanded dot
-products, so the two agree to rounding (~1e-13 relative), not bit for bit.
+m_h, and the same integrands (eqs. 14-20). Sums run in another order than numpy's, and
+the pair coefficients are formed from differences (r0 = p0 - po) rather than expanded
+dot products, so the two agree to rounding (~1e-13 relative), not bit for bit.
 
-sinh and cosh at a chunk's nodes come from the addition formulas: one expm1 for the
-chunk's centre, and for the offsets a table (an interior chunk, of full width) or one
-expm1 per pair of symmetric nodes (expm1 keeps sinh accurate at tiny tau, where a short
-segment puts every node); one exp per node gives tanh.
+Laid out for SIMD, one segment at a time: the tau ends of every (human point, piece)
+come from one vectorised loop over the points (asinh), the chunks of all of them are
+gathered into flat arrays, sinh and cosh at every node from one loop over the chunks
+(the addition formulas: the chunk centre's from exp, or its series below 1/2 where
+e^x - e^-x cancels; the offsets' from their series), and each variant's integrands
+from one loop per node over the chunks, tanh through exp. The transcendental functions
+are shields.simd_math's (no libm call, so LLVM vectorises these loops; numba has no
+vector libm without Intel's SVML); error_model="numpy" keeps divisions free of the
+zero checks that would stop it. A ~3000-node field is then a few passes over arrays
+of a few hundred numbers instead of ~3000 scalar exp calls.
+
 Compiled on first use with numba (cache=True: later processes load it from
 __pycache__); see README, Performance.
 """
@@ -23,361 +27,499 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 
+from shields import simd_math as sm
 from shields.field_quadrature import D_EPS, M_C3, M_C4, M_C5, M_D, STILL_FRACTION, _rule
 
-# Reassociation, contraction and approximate reciprocals only: no-NaN / no-inf flags
-# would let LLVM drop the finiteness check.
-_FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 N_BREAKS = 17  # 0, s_v - gap, 13 graded points, s_v + gap, 1 (field_quadrature._pieces)
+_OPTS = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
-def _exp_tanh(x: float) -> float:
+@njit(**_OPTS)
+def _finite(a):
+    """Whether every element of the C-contiguous array a is finite: no exponent of all
+    ones (inf, NaN), in integer arithmetic (vectorised)."""
+    bits = a.reshape(a.size).view(np.int64)
+    bad = 0
+    for k in range(bits.size):
+        bad |= (((bits[k] >> 52) & 0x7FF) + 1) >> 11
+    return bad == 0
+
+
+@njit(**_OPTS, inline="always")
+def _tanh(x: float) -> float:
     """tanh(x) = 1 - 2 / (exp(2 x) + 1): absolute error ~1e-16 (tanh(20) = 1 in double)."""
-    return 1.0 - 2.0 / (math.exp(2.0 * min(max(x, -20.0), 20.0)) + 1.0)
+    return 1.0 - 2.0 / (sm.exp(2.0 * min(max(x, -20.0), 20.0)) + 1.0)
 
 
-# The node sums of one chunk, per speed kind (rows of field_quadrature._integrate, before
-# the chunk weight): f ch, ddot ch, then the moments of m sech^2 (s^0, s^1, s^2), of
-# m sech^2 ddot^2 and, for slow chunks, of c2 (s^0, s^1, s^2).
-@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
-def _nodes_fast(chs, sh, wn, b, s_star, h, rho0, rho1, rho2):
-    sf = srate = sm0 = sm1 = sm2 = slast = 0.0
-    for n in range(sh.shape[0]):
-        ch = chs[n]
-        s = sh[n] * b + s_star
-        d = ch * h
-        ddot = ((s * rho2 + rho1) * s + rho0) / d
-        t = _exp_tanh(ddot)
+@njit(**_OPTS, inline="always")
+def _sinh_cosh_series(x: float) -> tuple[float, float]:
+    """(sinh x, cosh x) by their Taylor series to within 1e-18 relative for |x| <= 0.33
+    (a node's offset from its chunk's centre: chunk_width / 2 times a Gauss node)."""
+    x2 = x * x
+    ps = 1.0 / 6227020800.0  # 1 / 13!
+    ps = ps * x2 + 1.0 / 39916800.0
+    ps = ps * x2 + 1.0 / 362880.0
+    ps = ps * x2 + 1.0 / 5040.0
+    ps = ps * x2 + 1.0 / 120.0
+    ps = ps * x2 + 1.0 / 6.0
+    pc = 1.0 / 479001600.0  # 1 / 12!
+    pc = pc * x2 + 1.0 / 3628800.0
+    pc = pc * x2 + 1.0 / 40320.0
+    pc = pc * x2 + 1.0 / 720.0
+    pc = pc * x2 + 1.0 / 24.0
+    pc = pc * x2 + 0.5
+    return x + x * x2 * ps, 1.0 + x2 * pc
+
+
+@njit(**_OPTS)
+def _asinh_all(z, n, inv_width, u):
+    """u = asinh(z) / chunk_width over the first n entries (the tau ends, in units of
+    chunk_width), one vectorised loop."""
+    for k in range(n):
+        u[k] = sm.asinh(z[k]) * inv_width
+
+
+@njit(**_OPTS)
+def _node_sinh_cosh(c_lo, c_hi, n_c, width, xh, centre_sh, centre_ch, sh, ch):
+    """sinh and cosh of tau at every node of the chunks: centre 0.5 width (lo + hi),
+    offsets (hi - lo) xh[n], by the addition formulas (each loop over the chunks). The
+    Gauss nodes are symmetric (xh[n_n - 1 - n] = -xh[n]): sinh is odd and cosh even in
+    the offset, so half the nodes' series serve both."""
+    n_n = xh.shape[0]
+    for c in range(n_c):
+        centre_sh[c], centre_ch[c] = sm.sinh_cosh(0.5 * width * (c_lo[c] + c_hi[c]))
+    for n in range((n_n + 1) // 2):
+        xn = xh[n]
+        m = n_n - 1 - n
+        for c in range(n_c):
+            s_o, c_o = _sinh_cosh_series((c_hi[c] - c_lo[c]) * xn)
+            sc, cc = centre_sh[c] * c_o, centre_ch[c] * c_o
+            ss, cs = centre_sh[c] * s_o, centre_ch[c] * s_o
+            sh[n, c] = sc + cs
+            ch[n, c] = cc + ss
+            sh[m, c] = sc - cs  # offset -x: s_o -> -s_o
+            ch[m, c] = cc - ss
+
+
+@njit(**_OPTS)
+def _nodes_fast(sh, ch, wn, c0, c1, b_c, s_c, h_c, rho0, rho1, rho2, out):
+    """The node sums of the fast chunks c0 <= c < c1 (m = 1) into out (9, chunks): f ch,
+    ddot ch, the moments of sech^2 (s^0, s^1, s^2) and of sech^2 ddot^2
+    (field_quadrature._integrate's rows before the chunk weight), and zeros."""
+    base = np.uint64(c0)  # unsigned indices: no wraparound test, so LLVM vectorises
+    for k in range(9):
+        for i in range(c1 - c0):
+            out[k, base + np.uint64(i)] = 0.0
+    for n in range(wn.shape[0]):
         w = wn[n]
-        sech = w * (1.0 - t * t)
-        sf += w * ((t + d) * ch)
-        srate += w * (ddot * ch)
-        sm0 += sech
-        sm1 += sech * s
-        sm2 += sech * s * s
-        slast += sech * ddot * ddot
-    return sf, srate, sm0, sm1, sm2, slast
+        for i in range(c1 - c0):
+            c = base + np.uint64(i)
+            chn = ch[n, c]
+            s = sh[n, c] * b_c[c] + s_c[c]
+            d = chn * h_c[c]
+            ddot = ((s * rho2[c] + rho1[c]) * s + rho0[c]) / d
+            t = _tanh(ddot)
+            sech = w * (1.0 - t * t)
+            out[0, c] += w * ((t + d) * chn)
+            out[1, c] += w * (ddot * chn)
+            out[2, c] += sech
+            out[3, c] += sech * s
+            out[4, c] += sech * s * s
+            out[5, c] += sech * ddot * ddot
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
-def _nodes_still(chs, sh, wn, b, s_star, h, rho0, rho1, rho2, f_min):
-    sf = srate = 0.0
-    for n in range(sh.shape[0]):
-        ch = chs[n]
-        s = sh[n] * b + s_star
-        d = ch * h
-        ddot = ((s * rho2 + rho1) * s + rho0) / d
-        sf += wn[n] * ((d + f_min) * ch)
-        srate += wn[n] * (ddot * ch)
-    return sf, srate
-
-
-@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
-def _nodes_slow(chs, sh, wn, b, s_star, h, rho0, rho1, rho2, f_min, vvc0, vvc1, vvc2):
-    sf = srate = sm0 = sm1 = sm2 = slast = sc0 = sc1 = sc2 = 0.0
-    for n in range(sh.shape[0]):
-        ch = chs[n]
-        s = sh[n] * b + s_star
-        d = ch * h
-        ddot = ((s * rho2 + rho1) * s + rho0) / d
-        t = _exp_tanh(ddot)
+@njit(**_OPTS)
+def _nodes_mixed(sh, ch, wn, c0, c1, b_c, s_c, h_c, rho0, rho1, rho2, kind_lim, f_min, vvc,
+                 c2_nodes, out):
+    """The node sums of cut segments' chunks c0 <= c < c1, each of its kind (still: m = 0;
+    slow: m(x) of eq. 15; fast: m = 1), into out (9, chunks): the six of _nodes_fast,
+    then the moments (s^0, s^1, s^2) of c2 = m'(x) / x (alpha2 - f_min) cosh, over M_D.
+    vvc (3, chunks): the segment's |pdot(s)|^2 / m_h^2 polynomial; kind_lim (2, chunks):
+    the bounds that x^2 = |pdot|^2 / m_h^2 is clamped to, (0, 1) slow, (1, 1) fast
+    (x = 1: m = 1, m' = 0 exactly), (0, 0) still (m = m' = 0; f = d + f_min).
+    c2 is kept per node (c2_nodes) and its moments summed in a second loop: LLVM
+    vectorises a loop with at most 7 accumulated rows (its runtime alias checks)."""
+    base = np.uint64(c0)  # unsigned indices: no wraparound test, so LLVM vectorises
+    for k in range(9):
+        for i in range(c1 - c0):
+            out[k, base + np.uint64(i)] = 0.0
+    for n in range(wn.shape[0]):
         w = wn[n]
-        x2 = min(max((s * vvc0 + vvc1) * s + vvc2, 0.0), 1.0)  # |pdot|^2 / m_h^2
-        xs = math.sqrt(x2)
-        mm = ((x2 * M_C5 + M_C3) + M_C4 * xs) * x2 * xs  # m (eq. 15)
-        t_m = t - f_min
-        sf += w * (((t + d) - (1.0 - mm) * t_m) * ch)
-        srate += w * (ddot * ch)
-        sech = w * ((1.0 - t * t) * mm)
-        sm0 += sech
-        sm1 += sech * s
-        sm2 += sech * s * s
-        slast += sech * ddot * ddot
-        c2 = w * ((xs - 1.0) * (xs - 1.0) * xs * t_m * ch)  # m'(x) / x over M_D, times ds
-        sc0 += c2
-        sc1 += c2 * s
-        sc2 += c2 * s * s
-    return sf, srate, sm0, sm1, sm2, slast, sc0, sc1, sc2
+        for i in range(c1 - c0):
+            c = base + np.uint64(i)
+            chn = ch[n, c]
+            s = sh[n, c] * b_c[c] + s_c[c]
+            d = chn * h_c[c]
+            ddot = ((s * rho2[c] + rho1[c]) * s + rho0[c]) / d
+            t = _tanh(ddot)
+            x2 = min(max((s * vvc[0, c] + vvc[1, c]) * s + vvc[2, c], kind_lim[0, c]),
+                     kind_lim[1, c])
+            xs = math.sqrt(x2)
+            mm = ((x2 * M_C5 + M_C3) + M_C4 * xs) * x2 * xs  # m (eq. 15)
+            t_m = t - f_min
+            f_gated = ((t + d) - (1.0 - mm) * t_m) * chn
+            f_val = (d + f_min) * chn if kind_lim[1, c] == 0.0 else f_gated
+            sech = w * ((1.0 - t * t) * mm)
+            c2 = w * ((xs - 1.0) * (xs - 1.0) * xs * t_m * chn)
+            out[0, c] += w * f_val
+            out[1, c] += w * (ddot * chn)
+            out[2, c] += sech
+            out[3, c] += sech * s
+            out[4, c] += sech * s * s
+            out[5, c] += sech * ddot * ddot
+            c2_nodes[n, c] = c2
+    for n in range(wn.shape[0]):
+        for i in range(c1 - c0):
+            c = base + np.uint64(i)
+            s = sh[n, c] * b_c[c] + s_c[c]
+            c2 = c2_nodes[n, c]
+            out[6, c] += c2
+            out[7, c] += c2 * s
+            out[8, c] += c2 * s * s
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
-def field_kernel(seg, hum, twin, m_h, f_min, gated, x, wgt, width, grading,
-                 per_robot, w_per_robot, weights, counts):
+def _in(ndim: int) -> types.Array:
+    return types.Array(types.float64, ndim, "C", readonly=True)
+
+
+def _out(ndim: int, dtype=types.float64) -> types.Array:
+    return types.Array(dtype, ndim, "C")
+
+
+#: C-contiguous float64 inputs, writable or not (one compiled version).
+FIELD_KERNEL_SIGNATURE = types.int64(
+    _in(3), _in(3), _in(3), _in(3), _in(2), _in(3), _in(3),
+    types.Array(types.int64, 1, "C", readonly=True), types.float64, types.float64,
+    types.Array(types.boolean, 1, "C", readonly=True), _in(1), _in(1), types.float64,
+    _in(1), _out(2), _out(2), _out(5), _out(2, types.int64))
+
+
+@njit(FIELD_KERNEL_SIGNATURE, **_OPTS)
+def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, width,
+                 grading, per_robot, w_per_robot, weights, counts):
     """F-bar_i, w_i and the endpoint weights (W0, W1) of the affine rate, for V human
     variants of one robot state (the same human positions, their own velocities and
     accelerations, gated or not), sharing what does not depend on the variant: the
     segments' speed pieces, the pair geometry (s*, h, the chunks) and sinh, cosh at
-    every node. Each variant's result is that of a call with it alone.
+    every node. Each variant's result is that of a call with it alone, bit for bit.
 
-    seg (N, L, 12): p0, p1, v0, v1; hum (V, n_o, 9): p, v, a; twin (V,): the first
-    variant with the same hum rows (a variant whose twin runs the same piece reuses its
-    node sums: the gated and the ungated field of one human share every uncut
-    segment); gated (V,) bool. Writes
+    p0, p1, v0, v1 (N, L, 3): the segments' ends and their velocities; hp (n_o, 3): the
+    human points; hv, ha (V, n_o, 3): each variant's velocities and accelerations;
+    twin (V,): the first variant with the same velocities and accelerations (a variant whose twin runs the same pass on a segment
+    reuses its node sums there: the gated and the ungated field of one human share every
+    uncut segment); gated (V,) bool. Writes
     per_robot (V, N), w_per_robot (V, N), weights (V, 2, N, L, 3) and counts (V, 2): the
     node count and the number of segments cut into speed pieces (none: the gate changed
     nothing, the result equals the ungated one); returns the node count, or -1 if an
     input is not finite (the caller names it).
+
+    Chunks come in three blocks: A, the one fast piece of every uncut segment; B, that
+    of every cut segment (for the ungated variants); C, the speed pieces of the cut
+    segments (for the gated ones). Within a block, by segment, human point, piece.
     """
-    n_r, n_l, n_o, n_n = seg.shape[0], seg.shape[1], hum.shape[1], x.shape[0]
-    n_v = hum.shape[0]
-    for k in range(seg.size):
-        if not math.isfinite(seg.flat[k]):
-            return -1
-    for k in range(hum.size):
-        if not math.isfinite(hum.flat[k]):
-            return -1
+    n_r, n_l, n_o, n_n = p0.shape[0], p0.shape[1], hp.shape[0], x.shape[0]
+    n_v = hv.shape[0]
+    if not (_finite(p0) and _finite(p1) and _finite(v0) and _finite(v1) and _finite(hp)
+            and _finite(hv) and _finite(ha)):
+        return -1
     eps2 = D_EPS * D_EPS
     m2 = m_h * m_h
     inv_m2 = 1.0 / m2
     still2 = (STILL_FRACTION * m_h) ** 2
     inv_width = 1.0 / width
     k_c2 = M_D / m2
-    e0 = np.empty(n_n)
-    e1 = np.empty(n_n)
     wn = np.empty(n_n)
-    sh_full = np.empty(n_n)  # sinh, cosh of a full chunk's node offsets from its centre
-    ch_full = np.empty(n_n)
-    sh_buf = np.empty(n_n)  # sinh(tau), cosh(tau) at a chunk's nodes
-    ch_buf = np.empty(n_n)
-    n_half = n_n // 2
+    xh = np.empty(n_n)  # a node's tau offset from its chunk's centre per unit (hi - lo)
     for n in range(n_n):
-        e0[n] = 0.5 * width * (1.0 - x[n])
-        e1[n] = 0.5 * width * (1.0 + x[n])
         wn[n] = wgt[n] * (0.5 * width / n_o)
-        sh_full[n] = math.sinh(0.5 * width * x[n])
-        ch_full[n] = math.cosh(0.5 * width * x[n])
+        xh[n] = 0.5 * width * x[n]
     n_g = grading.shape[0]
-    breaks = np.empty(N_BREAKS)
-    # pass 0: the speed pieces (gated variants, on a cut segment); pass 1: one fast piece
-    s_lo = np.empty((2, N_BREAKS - 1))
-    s_hi = np.empty((2, N_BREAKS - 1))
-    kind = np.empty((2, N_BREAKS - 1), dtype=np.int64)
-    n_pieces = np.zeros(2, dtype=np.int64)
-    in_pass = np.zeros((2, n_v), dtype=np.bool_)
-    any_gated = False
+    any_gated, any_ungated = False, False
     for v in range(n_v):
         any_gated = any_gated or gated[v]
+        any_ungated = any_ungated or not gated[v]
     poc = np.empty((n_o, 3))
     for j in range(n_o):
         for a in range(3):
-            poc[j, a] = hum[0, j, a] - hum[0, 0, a]  # centred on the first human point
-    # per variant: robot sums, segment moments, pair sums, pair coefficients
-    f_r = np.empty(n_v)
-    w_r = np.empty(n_v)
-    mom = np.empty((n_v, 12))  # m1_0..2, m2_0..2, q0 xyz, q1 xyz
-    pair = np.empty((n_v, 8))  # pf, pw, c1_0..2, c2_0..2
-    coef = np.empty((n_v, 4))  # rho0, rho1, acc0, acc1 (rho2 and acc2 are shared)
-    sums = np.empty((n_v, 9))  # a chunk's node sums, per variant
-    node_count = np.zeros(n_v, dtype=np.int64)
-    cut_count = np.zeros(n_v, dtype=np.int64)
-    n_nodes = 0
+            poc[j, a] = hp[j, a] - hp[0, a]  # centred on the first human point
+    n_s = n_r * n_l
+    n_p = n_s * n_o
+    # ---- per segment: geometry, speeds and speed pieces (field_quadrature._pieces)
+    sq = np.empty((n_s, 18))  # p0 - po_0, e, v0, dv, inv_len2, inv_len, rho2, vvc0..2
+    cut = np.zeros(n_s, dtype=np.bool_)
+    n_pc0 = np.zeros(n_s, dtype=np.int64)
+    bp0 = np.empty((n_s, N_BREAKS))  # pass 0's piece ends: piece q is [bp[q], bp[q + 1]]
+    kind0 = np.empty((n_s, N_BREAKS - 1), dtype=np.int64)
+    breaks = np.empty(N_BREAKS)
     for r in range(n_r):
-        f_r[:] = 0.0
-        w_r[:] = 0.0
         for seg_l in range(n_l):
-            p0x = seg[r, seg_l, 0] - hum[0, 0, 0]
-            p0y = seg[r, seg_l, 1] - hum[0, 0, 1]
-            p0z = seg[r, seg_l, 2] - hum[0, 0, 2]
-            ex = seg[r, seg_l, 3] - seg[r, seg_l, 0]
-            ey = seg[r, seg_l, 4] - seg[r, seg_l, 1]
-            ez = seg[r, seg_l, 5] - seg[r, seg_l, 2]
-            v0x, v0y, v0z = seg[r, seg_l, 6], seg[r, seg_l, 7], seg[r, seg_l, 8]
-            dvx = seg[r, seg_l, 9] - v0x
-            dvy = seg[r, seg_l, 10] - v0y
-            dvz = seg[r, seg_l, 11] - v0z
+            si = r * n_l + seg_l
+            for a in range(3):
+                sq[si, a] = p0[r, seg_l, a] - hp[0, a]
+                sq[si, 3 + a] = p1[r, seg_l, a] - p0[r, seg_l, a]
+                sq[si, 6 + a] = v0[r, seg_l, a]
+                sq[si, 9 + a] = v1[r, seg_l, a] - v0[r, seg_l, a]
+            ex, ey, ez = sq[si, 3], sq[si, 4], sq[si, 5]
+            v0x, v0y, v0z = sq[si, 6], sq[si, 7], sq[si, 8]
+            dvx, dvy, dvz = sq[si, 9], sq[si, 10], sq[si, 11]
             ee = ex * ex + ey * ey + ez * ez
             vv2 = dvx * dvx + dvy * dvy + dvz * dvz
             v0dv = v0x * dvx + v0y * dvy + v0z * dvz
             vv1 = 2.0 * v0dv
             vv0 = v0x * v0x + v0y * v0y + v0z * v0z
             inv_len2 = 1.0 / max(ee, eps2)
-            inv_len = math.sqrt(inv_len2)
-            if ee <= eps2:  # a point: s* = 0
-                inv_len2 = 0.0
-            # speed pieces (field_quadrature._pieces): still 0, slow 1, fast 2
-            n_pieces[1] = 1
-            s_lo[1, 0], s_hi[1, 0], kind[1, 0] = 0.0, 1.0, 2
-            cut = any_gated and min(vv0, vv0 + v0dv, vv0 + vv1 + vv2) < m2
-            if cut:
-                n_pc = 1
-                s_lo[0, 0], s_hi[0, 0], kind[0, 0] = 0.0, 1.0, 2
-                top = max(vv0, vv0 + vv1 + vv2)
-                whole = 2 - (1 if top <= still2 else 0) - (1 if top == 0.0 else 0)
-                a = max(vv2, eps2)
-                s_v = vv1 / a * -0.5
-                v_min2 = max(vv1 * s_v * 0.5 + vv0, 0.0)
-                gap = math.sqrt((m2 - min(v_min2, m2)) / a)
-                if abs(s_v - 0.5) < gap + 0.5 and gap > 0.0 and whole == 2:
-                    c = math.sqrt(v_min2 / a)
-                    breaks[0] = 0.0
-                    breaks[N_BREAKS - 1] = 1.0
-                    breaks[1] = min(max(-gap + s_v, 0.0), 1.0)
-                    for g in range(n_g):
-                        grade = max(min(c * grading[g], gap), -gap)
-                        breaks[2 + g] = min(max(grade + s_v, 0.0), 1.0)
-                    breaks[N_BREAKS - 2] = min(max(gap + s_v, 0.0), 1.0)
-                    n_pc = 0
-                    for q in range(N_BREAKS - 1):
-                        if breaks[q + 1] > breaks[q]:
-                            s_lo[0, n_pc], s_hi[0, n_pc] = breaks[q], breaks[q + 1]
-                            kind[0, n_pc] = 2 if q == 0 or q == N_BREAKS - 2 else 1
-                            n_pc += 1
-                else:
-                    kind[0, 0] = whole
-                n_pieces[0] = n_pc
-            for v in range(n_v):
-                in_pass[0, v] = cut and gated[v]
-                in_pass[1, v] = not in_pass[0, v]
-                if in_pass[0, v]:
-                    cut_count[v] += 1
-            vvc0, vvc1, vvc2 = vv2 * inv_m2, vv1 * inv_m2, vv0 * inv_m2
-            # the moments over j of c1 (plain and times po_j) and of c2
-            mom[:] = 0.0
+            sq[si, 13] = math.sqrt(inv_len2)
+            sq[si, 12] = 0.0 if ee <= eps2 else inv_len2  # a point: s* = 0
+            sq[si, 14] = ex * dvx + ey * dvy + ez * dvz
+            sq[si, 15], sq[si, 16], sq[si, 17] = vv2 * inv_m2, vv1 * inv_m2, vv0 * inv_m2
+            cut[si] = any_gated and min(vv0, vv0 + v0dv, vv0 + vv1 + vv2) < m2
+            if not cut[si]:
+                continue
+            n_pc = 1
+            bp0[si, 0], bp0[si, 1], kind0[si, 0] = 0.0, 1.0, 2
+            top = max(vv0, vv0 + vv1 + vv2)
+            whole = 2 - (1 if top <= still2 else 0) - (1 if top == 0.0 else 0)
+            a = max(vv2, eps2)
+            s_v = vv1 / a * -0.5
+            v_min2 = max(vv1 * s_v * 0.5 + vv0, 0.0)
+            gap = math.sqrt((m2 - min(v_min2, m2)) / a)
+            if abs(s_v - 0.5) < gap + 0.5 and gap > 0.0 and whole == 2:
+                c = math.sqrt(v_min2 / a)
+                breaks[0] = 0.0
+                breaks[N_BREAKS - 1] = 1.0
+                breaks[1] = min(max(-gap + s_v, 0.0), 1.0)
+                for g in range(n_g):
+                    grade = max(min(c * grading[g], gap), -gap)
+                    breaks[2 + g] = min(max(grade + s_v, 0.0), 1.0)
+                breaks[N_BREAKS - 2] = min(max(gap + s_v, 0.0), 1.0)
+                n_pc = 0
+                for q in range(N_BREAKS - 1):
+                    if breaks[q + 1] > breaks[q]:
+                        bp0[si, n_pc + 1] = breaks[q + 1]
+                        kind0[si, n_pc] = 2 if q == 0 or q == N_BREAKS - 2 else 1
+                        n_pc += 1
+            else:
+                kind0[si, 0] = whole
+            n_pc0[si] = n_pc
+    # ---- per pair (segment, human point): s*, h, b and each variant's coefficients
+    s_star = np.empty(n_p)
+    h_p = np.empty(n_p)
+    b_p = np.empty(n_p)
+    coef = np.empty((n_v, 4, n_p))  # rho0, rho1, acc0, acc1 (rho2 and acc2: per segment)
+    for si in range(n_s):
+        p0x, p0y, p0z = sq[si, 0], sq[si, 1], sq[si, 2]
+        ex, ey, ez = sq[si, 3], sq[si, 4], sq[si, 5]
+        inv_len2, inv_len = sq[si, 12], sq[si, 13]
+        o = si * n_o
+        for j in range(n_o):
+            r0x, r0y, r0z = p0x - poc[j, 0], p0y - poc[j, 1], p0z - poc[j, 2]
+            r0e = r0x * ex + r0y * ey + r0z * ez
+            st = -r0e * inv_len2
+            h2 = (r0x * r0x + r0y * r0y + r0z * r0z) + r0e * st
+            hh = math.sqrt(max(h2, eps2))
+            s_star[o + j] = st
+            h_p[o + j] = hh
+            b_p[o + j] = hh * inv_len
+        v0x, v0y, v0z = sq[si, 6], sq[si, 7], sq[si, 8]
+        dvx, dvy, dvz = sq[si, 9], sq[si, 10], sq[si, 11]
+        for v in range(n_v):
             for j in range(n_o):
                 r0x, r0y, r0z = p0x - poc[j, 0], p0y - poc[j, 1], p0z - poc[j, 2]
-                r0e = r0x * ex + r0y * ey + r0z * ez
-                s_star = -r0e * inv_len2
-                h2 = (r0x * r0x + r0y * r0y + r0z * r0z) + r0e * s_star
-                h = math.sqrt(max(h2, eps2))
-                b = h * inv_len
-                r0dv = r0x * dvx + r0y * dvy + r0z * dvz
-                rho2 = ex * dvx + ey * dvy + ez * dvz
-                acc2 = vv2
-                for v in range(n_v):
-                    u0x, u0y, u0z = v0x - hum[v, j, 3], v0y - hum[v, j, 4], v0z - hum[v, j, 5]
-                    coef[v, 0] = r0x * u0x + r0y * u0y + r0z * u0z
-                    coef[v, 1] = r0dv + (ex * u0x + ey * u0y + ez * u0z)
-                    coef[v, 2] = (u0x * u0x + u0y * u0y + u0z * u0z) \
-                        - (r0x * hum[v, j, 6] + r0y * hum[v, j, 7] + r0z * hum[v, j, 8])
-                    coef[v, 3] = 2.0 * (u0x * dvx + u0y * dvy + u0z * dvz) \
-                        - (ex * hum[v, j, 6] + ey * hum[v, j, 7] + ez * hum[v, j, 8])
-                pair[:] = 0.0
-                for ps in range(2):
-                    if ps == 0 and not cut:
-                        continue
-                    busy = False
-                    for v in range(n_v):
-                        busy = busy or in_pass[ps, v]
-                    if not busy:
-                        continue
-                    for pc in range(n_pieces[ps]):
-                        kd = kind[ps, pc]
-                        ua = math.asinh((s_lo[ps, pc] - s_star) / b) * inv_width
-                        ub = math.asinh((s_hi[ps, pc] - s_star) / b) * inv_width
-                        cell_a = np.rint(ua)
-                        n_ch = int(np.rint(ub) - cell_a) + 1
-                        for ci in range(n_ch):
-                            lo = max(ua, cell_a - 0.5 + ci)
-                            hi = min(ub, cell_a + 0.5 + ci)
-                            # sinh, cosh at tau = centre + offset: the addition formulas,
-                            # with the offsets' from a table (a full chunk) or from expm1
-                            # for half the nodes (the rule is symmetric); expm1 keeps sinh
-                            # accurate at tiny tau, where a short segment puts every node
-                            e_c = math.expm1(0.5 * width * (lo + hi))
-                            i_c = 1.0 / (1.0 + e_c)
-                            s_c = 0.5 * e_c * (1.0 + i_c)
-                            c_c = 0.5 * ((1.0 + e_c) + i_c)
-                            if lo == cell_a - 0.5 + ci and hi == cell_a + 0.5 + ci:
-                                for n in range(n_n):
-                                    sh_buf[n] = s_c * ch_full[n] + c_c * sh_full[n]
-                                    ch_buf[n] = c_c * ch_full[n] + s_c * sh_full[n]
-                            else:
-                                hw = 0.5 * width * (hi - lo)
-                                for n in range(n_half):
-                                    e_d = math.expm1(hw * x[n])
-                                    i_d = 1.0 / (1.0 + e_d)
-                                    sh_d = 0.5 * e_d * (1.0 + i_d)
-                                    ch_d = 0.5 * ((1.0 + e_d) + i_d)
-                                    sh_buf[n] = s_c * ch_d + c_c * sh_d
-                                    ch_buf[n] = c_c * ch_d + s_c * sh_d
-                                    m = n_n - 1 - n
-                                    sh_buf[m] = s_c * ch_d - c_c * sh_d
-                                    ch_buf[m] = c_c * ch_d - s_c * sh_d
-                                if n_n % 2:
-                                    sh_buf[n_half] = s_c
-                                    ch_buf[n_half] = c_c
-                            wt = (hi - lo) * b  # ds = b cosh(tau) dtau
-                            wd = wt / h  # ds / d = dtau / |e|
-                            for v in range(n_v):
-                                if not in_pass[ps, v]:
-                                    continue
-                                tw = twin[v]
-                                if tw < v and in_pass[ps, tw]:  # the same sums: reuse
-                                    for k in range(9):
-                                        sums[v, k] = sums[tw, k]
-                                else:
-                                    rho0, rho1 = coef[v, 0], coef[v, 1]
-                                    if kd == 2:
-                                        sums[v, 0], sums[v, 1], sums[v, 2], sums[v, 3], \
-                                            sums[v, 4], sums[v, 5] = _nodes_fast(
-                                                ch_buf, sh_buf, wn, b, s_star, h, rho0, rho1,
-                                                rho2)
-                                        sums[v, 6] = sums[v, 7] = sums[v, 8] = 0.0
-                                    elif kd == 0:
-                                        sums[v, 0], sums[v, 1] = _nodes_still(
-                                            ch_buf, sh_buf, wn, b, s_star, h, rho0, rho1, rho2,
-                                            f_min)
-                                        for k in range(2, 9):
-                                            sums[v, k] = 0.0
-                                    else:
-                                        sums[v, 0], sums[v, 1], sums[v, 2], sums[v, 3], \
-                                            sums[v, 4], sums[v, 5], sums[v, 6], sums[v, 7], \
-                                            sums[v, 8] = _nodes_slow(
-                                                ch_buf, sh_buf, wn, b, s_star, h, rho0, rho1,
-                                                rho2, f_min, vvc0, vvc1, vvc2)
-                                sf, srate, sm0, sm1, sm2, slast = sums[v, 0], sums[v, 1], \
-                                    sums[v, 2], sums[v, 3], sums[v, 4], sums[v, 5]
-                                sc0, sc1, sc2 = sums[v, 6], sums[v, 7], sums[v, 8]
-                                node_count[v] += n_n
-                                pair[v, 0] += sf * wt
-                                sm0 *= wd
-                                sm1 *= wd
-                                sm2 *= wd
-                                pair[v, 1] += srate * wt + (coef[v, 2] * sm0 + coef[v, 3] * sm1
-                                                            + acc2 * sm2) - slast * wd
-                                pair[v, 2] += sm0
-                                pair[v, 3] += sm1
-                                pair[v, 4] += sm2
-                                pair[v, 5] += sc0 * wt
-                                pair[v, 6] += sc1 * wt
-                                pair[v, 7] += sc2 * wt
-                for v in range(n_v):
-                    f_r[v] += pair[v, 0]
-                    w_r[v] += pair[v, 1]
-                    for k in range(3):
-                        mom[v, k] += pair[v, 2 + k]
-                        mom[v, 3 + k] += pair[v, 5 + k]
-                    for a in range(3):
-                        mom[v, 6 + a] += (pair[v, 2] - pair[v, 3]) * poc[j, a]
-                        mom[v, 9 + a] += pair[v, 3] * poc[j, a]
-            # W0 = sum_j int (1 - s) [c1 (p - po_j) + c2' pdot], W1 the same with s, and
-            # p - po_j = (p0 - po_j) + e s, pdot = v0 + dv s (c2' = c2 M_D / m_h^2)
-            for v in range(n_v):
-                a0p, a0e = mom[v, 0] - mom[v, 1], mom[v, 1] - mom[v, 2]
-                a0v, a0d = k_c2 * (mom[v, 3] - mom[v, 4]), k_c2 * (mom[v, 4] - mom[v, 5])
-                a1p, a1e, a1v, a1d = mom[v, 1], mom[v, 2], k_c2 * mom[v, 4], k_c2 * mom[v, 5]
-                weights[v, 0, r, seg_l, 0] = a0p * p0x + a0e * ex + a0v * v0x + a0d * dvx \
-                    - mom[v, 6]
-                weights[v, 0, r, seg_l, 1] = a0p * p0y + a0e * ey + a0v * v0y + a0d * dvy \
-                    - mom[v, 7]
-                weights[v, 0, r, seg_l, 2] = a0p * p0z + a0e * ez + a0v * v0z + a0d * dvz \
-                    - mom[v, 8]
-                weights[v, 1, r, seg_l, 0] = a1p * p0x + a1e * ex + a1v * v0x + a1d * dvx \
-                    - mom[v, 9]
-                weights[v, 1, r, seg_l, 1] = a1p * p0y + a1e * ey + a1v * v0y + a1d * dvy \
-                    - mom[v, 10]
-                weights[v, 1, r, seg_l, 2] = a1p * p0z + a1e * ez + a1v * v0z + a1d * dvz \
-                    - mom[v, 11]
-        for v in range(n_v):
-            per_robot[v, r] = f_r[v]
-            w_per_robot[v, r] = w_r[v]
+                u0x, u0y, u0z = v0x - hv[v, j, 0], v0y - hv[v, j, 1], v0z - hv[v, j, 2]
+                ax, ay, az = ha[v, j, 0], ha[v, j, 1], ha[v, j, 2]
+                coef[v, 0, o + j] = r0x * u0x + r0y * u0y + r0z * u0z
+                coef[v, 1, o + j] = (r0x * dvx + r0y * dvy + r0z * dvz) + (
+                    ex * u0x + ey * u0y + ez * u0z)
+                coef[v, 2, o + j] = (u0x * u0x + u0y * u0y + u0z * u0z) \
+                    - (r0x * ax + r0y * ay + r0z * az)
+                coef[v, 3, o + j] = 2.0 * (u0x * dvx + u0y * dvy + u0z * dvz) \
+                    - (ex * ax + ey * ay + ez * az)
+    # ---- the tau ends of every piece: pass 1 ([0, 1]) of every pair, then pass 0's
+    z_off0 = np.empty(n_s, dtype=np.int64)
+    n_z = 2 * n_p
+    for si in range(n_s):
+        z_off0[si] = n_z
+        if cut[si]:
+            n_z += (n_pc0[si] + 1) * n_o
+    z = np.empty(n_z)
+    for k in range(n_p):
+        z[2 * k] = (0.0 - s_star[k]) / b_p[k]
+        z[2 * k + 1] = (1.0 - s_star[k]) / b_p[k]
+    for si in range(n_s):
+        if cut[si]:
+            o = si * n_o
+            for q in range(n_pc0[si] + 1):
+                for j in range(n_o):
+                    z[z_off0[si] + q * n_o + j] = (bp0[si, q] - s_star[o + j]) / b_p[o + j]
+    u = np.empty(n_z)
+    _asinh_all(z, n_z, inv_width, u)
+    # ---- the chunks: every piece [u_a, u_b] cut at the half-integers (the grid cells
+    # [k -+ 1/2]); blocks A, B, C (see above)
+    c_start = np.zeros((2, n_s), dtype=np.int64)  # [pass, segment]: first chunk
+    c_count = np.zeros((2, n_s), dtype=np.int64)
+    for si in range(n_s):
+        if not cut[si] or any_ungated:
+            o = si * n_o
+            for j in range(n_o):
+                c_count[1, si] += int(np.rint(u[2 * (o + j) + 1]) - np.rint(u[2 * (o + j)])) + 1
+        if cut[si]:
+            for j in range(n_o):
+                for q in range(n_pc0[si]):
+                    c_count[0, si] += int(np.rint(u[z_off0[si] + (q + 1) * n_o + j])
+                                          - np.rint(u[z_off0[si] + q * n_o + j])) + 1
+    n_c = 0
+    for si in range(n_s):  # block A
+        if not cut[si]:
+            c_start[1, si] = n_c
+            n_c += c_count[1, si]
+    end_a = n_c
+    for si in range(n_s):  # block B
+        if cut[si]:
+            c_start[1, si] = n_c
+            n_c += c_count[1, si]
+    end_b = n_c
+    for si in range(n_s):  # block C
+        if cut[si]:
+            c_start[0, si] = n_c
+            n_c += c_count[0, si]
+    c_lo = np.empty(n_c)
+    c_hi = np.empty(n_c)
+    c_pair = np.empty(n_c, dtype=np.int64)
+    b_c = np.empty(n_c)
+    s_c = np.empty(n_c)
+    h_c = np.empty(n_c)
+    rho2_c = np.empty(n_c)
+    vvc = np.empty((3, n_c))
+    kind_lim = np.empty((2, n_c))
+    for si in range(n_s):
+        o = si * n_o
+        for ps in range(2):
+            if c_count[ps, si] == 0:
+                continue
+            k_c = c_start[ps, si]
+            n_pc = 1 if ps == 1 else n_pc0[si]
+            for j in range(n_o):
+                for pc in range(n_pc):
+                    if ps == 1:
+                        ua, ub, kd = u[2 * (o + j)], u[2 * (o + j) + 1], 2
+                    else:
+                        ua = u[z_off0[si] + pc * n_o + j]
+                        ub = u[z_off0[si] + (pc + 1) * n_o + j]
+                        kd = kind0[si, pc]
+                    cell_a = np.rint(ua)
+                    for ci in range(int(np.rint(ub) - cell_a) + 1):
+                        c_lo[k_c] = max(ua, cell_a - 0.5 + ci)
+                        c_hi[k_c] = min(ub, cell_a + 0.5 + ci)
+                        c_pair[k_c] = o + j
+                        b_c[k_c] = b_p[o + j]
+                        s_c[k_c] = s_star[o + j]
+                        h_c[k_c] = h_p[o + j]
+                        rho2_c[k_c] = sq[si, 14]
+                        vvc[0, k_c], vvc[1, k_c], vvc[2, k_c] = sq[si, 15], sq[si, 16], \
+                            sq[si, 17]
+                        kind_lim[0, k_c] = 1.0 if kd == 2 else 0.0
+                        kind_lim[1, k_c] = 0.0 if kd == 0 else 1.0
+                        k_c += 1
+    sh = np.empty((n_n, n_c))
+    ch = np.empty((n_n, n_c))
+    centre_sh = np.empty(n_c)
+    centre_ch = np.empty(n_c)
+    _node_sinh_cosh(c_lo, c_hi, n_c, width, xh, centre_sh, centre_ch, sh, ch)
+    # ---- each variant's node sums over its blocks (gated: A and C, ungated: A and B),
+    # reused from its twin where the twin ran the same ones
+    sums = np.empty((n_v, 9, n_c))
+    c2_nodes = np.empty((n_n, n_c))
+    rho0_c = np.empty(n_c)
+    rho1_c = np.empty(n_c)
+    n_nodes = 0
     for v in range(n_v):
-        counts[v, 0] = node_count[v]
-        counts[v, 1] = cut_count[v]
-        n_nodes += node_count[v]
+        tw = twin[v]
+        blocks = ((0, end_a), (end_b, n_c)) if gated[v] else ((0, end_a), (end_a, end_b))
+        for blk in range(2):
+            c0, c1 = blocks[blk]
+            if c1 <= c0:
+                continue
+            # the twin ran block A, and block B / C if it is as gated as v
+            if tw < v and (blk == 0 or gated[tw] == gated[v]):
+                for k in range(9):
+                    for c in range(c0, c1):
+                        sums[v, k, c] = sums[tw, k, c]
+                continue
+            for c in range(c0, c1):
+                rho0_c[c] = coef[v, 0, c_pair[c]]
+                rho1_c[c] = coef[v, 1, c_pair[c]]
+            if gated[v] and blk == 1:
+                _nodes_mixed(sh, ch, wn, c0, c1, b_c, s_c, h_c, rho0_c, rho1_c, rho2_c,
+                             kind_lim, f_min, vvc, c2_nodes, sums[v])
+            else:
+                _nodes_fast(sh, ch, wn, c0, c1, b_c, s_c, h_c, rho0_c, rho1_c, rho2_c,
+                            sums[v])
+    # ---- per variant and segment: the pair sums, the moments over j, the weights
+    pair = np.empty((n_o, 8))  # pf, pw, c1_0..2, c2_0..2 of every human point
+    mom = np.empty(12)  # m1_0..2, m2_0..2, q0 xyz, q1 xyz
+    for v in range(n_v):
+        node_count = 0
+        cut_count = 0
+        for r in range(n_r):
+            f_r = 0.0
+            w_r = 0.0
+            for seg_l in range(n_l):
+                si = r * n_l + seg_l
+                ps = 0 if cut[si] and gated[v] else 1
+                cut_count += 1 if ps == 0 else 0
+                c0 = c_start[ps, si]
+                c1 = c0 + c_count[ps, si]
+                node_count += n_n * (c1 - c0)
+                acc2 = sq[si, 9] * sq[si, 9] + sq[si, 10] * sq[si, 10] + sq[si, 11] * sq[si, 11]
+                pair[:] = 0.0
+                sv = sums[v]
+                o = si * n_o
+                for c in range(c0, c1):
+                    j = c_pair[c] - o
+                    wt = (c_hi[c] - c_lo[c]) * b_c[c]  # ds = b cosh(tau) dtau
+                    wd = wt / h_c[c]  # ds / d = dtau / |e|
+                    sm0 = sv[2, c] * wd
+                    sm1 = sv[3, c] * wd
+                    sm2 = sv[4, c] * wd
+                    pair[j, 0] += sv[0, c] * wt
+                    pair[j, 1] += sv[1, c] * wt + (
+                        coef[v, 2, o + j] * sm0 + coef[v, 3, o + j] * sm1 + acc2 * sm2) \
+                        - sv[5, c] * wd
+                    pair[j, 2] += sm0
+                    pair[j, 3] += sm1
+                    pair[j, 4] += sm2
+                    pair[j, 5] += sv[6, c] * wt
+                    pair[j, 6] += sv[7, c] * wt
+                    pair[j, 7] += sv[8, c] * wt
+                # the moments over j of c1 (plain and times po_j) and of c2
+                mom[:] = 0.0
+                for j in range(n_o):
+                    f_r += pair[j, 0]
+                    w_r += pair[j, 1]
+                    for k in range(3):
+                        mom[k] += pair[j, 2 + k]
+                        mom[3 + k] += pair[j, 5 + k]
+                    for a in range(3):
+                        mom[6 + a] += (pair[j, 2] - pair[j, 3]) * poc[j, a]
+                        mom[9 + a] += pair[j, 3] * poc[j, a]
+                # W0 = sum_j int (1 - s) [c1 (p - po_j) + c2' pdot], W1 the same with s,
+                # p - po_j = (p0 - po_j) + e s, pdot = v0 + dv s (c2' = c2 M_D / m_h^2)
+                a0p, a0e = mom[0] - mom[1], mom[1] - mom[2]
+                a0v, a0d = k_c2 * (mom[3] - mom[4]), k_c2 * (mom[4] - mom[5])
+                a1p, a1e, a1v, a1d = mom[1], mom[2], k_c2 * mom[4], k_c2 * mom[5]
+                for a in range(3):
+                    p0a, ea, v0a, dva = sq[si, a], sq[si, 3 + a], sq[si, 6 + a], sq[si, 9 + a]
+                    weights[v, 0, r, seg_l, a] = a0p * p0a + a0e * ea + a0v * v0a \
+                        + a0d * dva - mom[6 + a]
+                    weights[v, 1, r, seg_l, a] = a1p * p0a + a1e * ea + a1v * v0a \
+                        + a1d * dva - mom[9 + a]
+            per_robot[v, r] = f_r
+            w_per_robot[v, r] = w_r
+        counts[v, 0] = node_count
+        counts[v, 1] = cut_count
+        n_nodes += node_count
     return n_nodes
 
 

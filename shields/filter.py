@@ -29,7 +29,10 @@ from shields.cbf import build_hard_rows, null_space_basis
 from shields.clearance import Clearances, clearances
 from shields.errors import ShieldConfigError
 from shields.params import CBFParams
+from shields.barriers import BarrierRow
+from shields.cbf import HardRows, _name_tables
 from shields.qp import (
+    DaqpSolve,
     ShieldQP,
     SolveFn,
     active_rows,
@@ -41,7 +44,13 @@ from shields.qp import (
 from shields.state import ControlCommand, ShieldState
 from shields.supervisor import Checks, Supervisor
 
+try:  # the compiled tick (numba is a runtime dependency; numpy is the reference)
+    from shields import tick_kernel as _tick
+except ImportError:  # pragma: no cover - numba missing: the numpy reference
+    _tick = None
+
 STATUSES: tuple[str, ...] = ("optimal", "stopped", "relaxed", "fallback")
+BACKENDS = ("numba", "numpy")
 
 
 class FieldLike(Protocol):
@@ -161,13 +170,25 @@ class ShieldReport:
         }
 
 
-@dataclass(frozen=True)
 class FilterResult:
-    """The command for the env, its report, and the QP behind it (for logs)."""
+    """The command for the env, its report, and the QP behind it (for logs).
 
-    command: ControlCommand
-    report: ShieldReport
-    qp: ShieldQP
+    ``qp`` is built on first access when the compiled path gave only its arrays.
+    """
+
+    __slots__ = ("command", "report", "_qp")
+
+    def __init__(self, command: ControlCommand, report: ShieldReport,
+                 qp: ShieldQP | Callable[[], ShieldQP]) -> None:
+        self.command = command
+        self.report = report
+        self._qp = qp
+
+    @property
+    def qp(self) -> ShieldQP:
+        if not isinstance(self._qp, ShieldQP):
+            self._qp = self._qp()
+        return self._qp
 
     @property
     def c_ddot(self) -> float:
@@ -176,6 +197,12 @@ class FilterResult:
     @property
     def delta_u(self) -> np.ndarray:
         return self.command.delta_u
+
+    def __repr__(self) -> str:
+        return f"FilterResult(command={self.command!r}, report={self.report!r})"
+
+    def __reduce__(self):  # a copy carries the QP itself, never the builder
+        return (FilterResult, (self.command, self.report, self.qp))
 
 
 class SafetyFilter:
@@ -187,6 +214,9 @@ class SafetyFilter:
             solve function ``ShieldQP -> x | None`` (reported as "injected") or a chain of
             ``(name, function)`` pairs, tried in order; whatever they return is checked.
         fields: ``ShieldState -> FieldSet``; default :func:`evaluate_tick_fields`.
+        backend: "numba" (the default: shields.tick_kernel, one compiled call for the
+            rows, the clearances, the brake and the approach numbers) or "numpy" (the
+            reference, which the tests hold the compiled path to). Without numba, numpy.
     """
 
     def __init__(
@@ -195,7 +225,11 @@ class SafetyFilter:
         *,
         solve: SolveFn | Sequence[tuple[str, SolveFn]] | None = None,
         fields: FieldsFn | None = None,
+        backend: str = "numba",
     ) -> None:
+        if backend not in BACKENDS:
+            raise ShieldConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        self.backend = backend if _tick is not None else "numpy"
         self.params = params if params is not None else CBFParams()
         if solve is None:
             self._solvers: list[tuple[str, SolveFn]] = [
@@ -213,6 +247,8 @@ class SafetyFilter:
         self.supervisor = Supervisor(self.params.stop.release_time)
         self._counts = dict.fromkeys(STATUSES, 0)
         self.last: FilterResult | None = None
+        self._prm: tuple[float, np.ndarray] | None = None   # (dt, packed parameters)
+        self._work: dict[tuple, tuple] = {}                  # compiled path's scratch
 
     @property
     def counts(self) -> Mapping[str, int]:
@@ -244,6 +280,15 @@ class SafetyFilter:
     # ------------------------------------------------------------------ one tick
     def filter(self, state: ShieldState, c_ddot: float, delta_u: np.ndarray) -> FilterResult:
         """Filter one policy action; raises ShieldConfigError on a bad state or action."""
+        if self.backend == "numba":
+            result = self._filter_compiled(state, c_ddot, delta_u)
+            if result is not None:
+                return result
+        return self._filter_numpy(state, c_ddot, delta_u)
+
+    def _filter_numpy(self, state: ShieldState, c_ddot: float,
+                      delta_u: np.ndarray) -> FilterResult:
+        """The reference: the numpy builders of shields.cbf, .barriers, .clearance, .qp."""
         start = time.perf_counter()
         state.validate()
         if state.dt != self._checked_dt:
@@ -331,6 +376,205 @@ class SafetyFilter:
         self.last = FilterResult(command=command, report=report, qp=qp)
         return self.last
 
+    # ------------------------------------------------------------------ compiled tick
+    def _filter_compiled(self, state: ShieldState, c_ddot: float,
+                         delta_u: np.ndarray) -> FilterResult | None:
+        """The tick through shields.tick_kernel: the same rows, QP, brake and approach
+        tests as the reference, in one compiled call. None when the reference must run
+        instead: a state, action or field it does not take (the reference then raises
+        its message, or computes the tick)."""
+        start = time.perf_counter()
+        if state.dt != self._checked_dt or (state.m_h, state.f_min) != self._checked_field:
+            state.validate()  # the reference's checks, in its order
+            if state.dt != self._checked_dt:
+                self.check_period(state.dt)
+            if (state.m_h, state.f_min) != self._checked_field:
+                check_field_params(state.m_h, state.f_min)
+                self._checked_field = (state.m_h, state.f_min)
+        prm = self.params
+        if self._prm is None or self._prm[0] != state.dt:
+            self._prm = (state.dt, _pack_params(prm, state.dt))
+        q, seg_radius, bones, bone_radius = (state.q, state.seg_radius, state.human_bones,
+                                             state.bone_radius)
+        has_bodies = seg_radius is not None
+        if has_bodies != (bones is not None) or has_bodies != (bone_radius is not None):
+            return None
+        try:
+            c_val = float(c_ddot)
+            du = np.asarray(delta_u, dtype=float)
+            n, n_j = q.shape
+            n_l, n_b = state.seg_p0.shape[1], bones.shape[0] if has_bodies else 0
+        except (TypeError, ValueError, AttributeError):
+            return None
+        key = (n, n_j, n_l, n_b)
+        work = self._work.get(key)
+        if work is None:
+            work = self._work[key] = _Work(n, n_j, n_l, n_b, prm)
+        fs = self._fields(state)
+        total, frozen, lower = fs.total, fs.frozen, fs.lower
+        if prm.torque_rows == "paper":
+            try:
+                acc_lo, acc_hi = _paper_torque_bounds(state, prm)
+            except (TypeError, ValueError, np.linalg.LinAlgError):
+                return None
+        else:
+            acc_lo = acc_hi = work.zeros
+        if not has_bodies:
+            seg_radius, bones, bone_radius = work.no_radius, work.no_bones, work.no_radius
+        try:
+            scalars = np.array((state.c, state.c_dot, state.field_min, state.dt,
+                                state.c_ddot_max, state.m_h, state.f_min, c_val, total.value,
+                                frozen.value, lower.value, total.w, frozen.w, lower.w),
+                               dtype=float)
+            Cb = np.empty(work.sizes[0])
+            barb = np.empty(work.sizes[1])
+            srcb = np.empty(work.sizes[2], dtype=np.int64)
+            args = (q, state.qd, state.clik_a, state.clik_b, state.task_jacobian,
+                    state.seg_p0, state.seg_p1, state.seg_v0, state.seg_v1, state.seg_jac0,
+                    state.seg_jac1, state.seg_jdqd0, state.seg_jdqd1, state.human_p,
+                    state.human_v, state.human_a, state.mass_matrix, state.bias,
+                    state.q_min, state.q_max, state.qd_max, state.tau_max,
+                    state.delta_u_max, du, seg_radius, bones, bone_radius, has_bodies,
+                    total.W0, total.W1, frozen.W0, frozen.W1, lower.W0, lower.W1, acc_lo,
+                    acc_hi, scalars, self._prm[1], work.wsf, work.wsi, Cb, barb, srcb)
+            _tick.shield_tick(*args)
+        except (TypeError, ValueError, AttributeError):  # a type the kernel does not take
+            return None
+        io = work.io.tolist()
+        if io[_tick.I_STATUS] == 2:
+            # an ill-conditioned task Jacobian: the reference's SVD basis, whose choice
+            # among the null directions the QR's would not repeat (tick_kernel.condition)
+            work.basis[...] = null_space_basis(state.task_jacobian)
+            work.io[_tick.I_BASIS_GIVEN] = 1
+            try:
+                _tick.shield_tick(*args)
+            finally:
+                work.io[_tick.I_BASIS_GIVEN] = 0
+            io = work.io.tolist()
+        if io[_tick.I_STATUS] == 0:
+            return None  # the reference raises the message
+        if not math.isfinite(c_val):
+            raise ShieldConfigError(f"c_ddot must be finite, got {c_ddot}")
+        so = work.so.tolist()
+        m, n_x = work.m, work.n_x
+        n_bar, n_kept = io[_tick.I_N_BAR], io[_tick.I_N_KEPT]
+        n_rows = m + n_kept
+        flags = barb[:n_bar, n_x + 4].tolist()
+        names = work.barrier_names(srcb[2 * m:].reshape(-1, 3), n_bar)
+        blocked = tuple(names[b] for b in range(n_bar) if flags[b] == 2.0)
+        qvec = work.qvec.copy()
+        builder = _QPBuilder(work, self._cost_matrix(n_x), qvec, Cb, barb, srcb, n_rows,
+                             n_bar, names, flags, blocked, (so[_tick.S_C_LO],
+                                                            so[_tick.S_C_HI]))
+        at_rest = so[_tick.S_MAX_QD] <= prm.stop.rest_speed
+        approach, release_ok = self._approach_compiled(so, io)
+
+        need_qp = self.supervisor.mode == "move" or (at_rest and release_ok and approach is None)
+        solve_time = 0.0
+        x, solver, infeasible, failed, res = None, None, None, False, math.inf
+        if need_qp:
+            t0 = time.perf_counter()
+            x, solver, infeasible, failed, res = self._solve_compiled(
+                builder, io[_tick.I_HOLDS] == 1, work)
+            solve_time = time.perf_counter() - t0
+        checks = Checks(qp_ok=x is not None or not need_qp, solver_failed=failed,
+                        infeasible=infeasible, approach=approach, at_rest=at_rest,
+                        release_ok=release_ok and need_qp)
+        decision = self.supervisor.step(checks, state.dt)
+        onset = decision.onset
+
+        du_max = state.delta_u_max
+        if decision.apply_qp:
+            du_out = np.empty((n, n_j))
+            active_flags = np.empty(n_rows, dtype=np.int64)
+            out = work.out
+            _tick.apply_point(x, work.basis, Cb, n_rows, barb, n_bar, prm.active_tol,
+                              du_max, state.c_ddot_max, c_val, du, du_out, active_flags, out)
+            c_out, slack, correction = out.tolist()
+            active = builder.active_names(active_flags)
+        else:
+            c_out, slack, res = so[_tick.S_BRAKE_C_DDOT], so[_tick.S_BRAKE_SLACK], math.inf
+            du_out = work.brake_du.copy()
+            correction = _tick.correction(c_out, c_val, du_out, du, state.c_ddot_max, du_max)
+            active = ()
+        self._counts[decision.status] += 1
+        mu2 = work.g[0].copy()
+        mu2.flags.writeable = False
+        du_out.flags.writeable = False
+        fs_t = work.fs[0].tolist()
+        total_value, lower_value = float(total.value), float(lower.value)
+        report = ShieldReport(
+            status=decision.status, reason=decision.reason,
+            unavoidable=decision.unavoidable, onset=onset, slack=float(slack),
+            correction=correction, solve_time_s=solve_time,
+            filter_time_s=time.perf_counter() - start,
+            active=active, field=total_value, field_margin=total_value - state.field_min,
+            lower_margin=lower_value - state.field_min, clearance=so[_tick.S_CLR_MIN],
+            stop_time=so[_tick.S_STOP_TIME], mu1=fs_t[1], mu2=mu2, mu3=fs_t[2],
+            residual=res, solver=solver if decision.apply_qp else None,
+        )
+        command = ControlCommand(c_out, du_out, protective_stop=not decision.apply_qp,
+                                 unavoidable=decision.unavoidable, onset=onset)
+        self.last = FilterResult(command, report, builder)
+        return self.last
+
+    def _cost_matrix(self, n_x: int) -> np.ndarray:
+        if n_x not in self._cost:
+            self._cost[n_x] = cost_matrix(n_x, self.params)
+        return self._cost[n_x]
+
+    def _approach_compiled(self, so: list[float], io: list[int]) -> tuple[str | None, bool]:
+        """_approach from the kernel's numbers (the same tests and messages)."""
+        stop = self.params.stop
+        margin, predicted = so[_tick.S_MARGIN], so[_tick.S_PREDICTED]
+        reason = None
+        if predicted < 0.0:
+            reason = (f"field approach: F - F_min - eps = {margin:.3g}, human share "
+                      f"{so[_tick.S_HUMAN]:.3g}/s, robots' share braking "
+                      f"{so[_tick.S_ROBOTS]:.3g}/s over {so[_tick.S_HORIZON]:.3g} s")
+        release = (margin >= stop.release_margin and predicted >= stop.release_margin
+                   and so[_tick.S_LOWER_MARGIN] >= stop.release_margin)
+        if io[_tick.I_N_PAIRS]:
+            cp = self.params.clearance
+            if so[_tick.S_GAP_K] < 0.0 and reason is None:
+                reason = (f"clearance approach: robot_{io[_tick.I_K_ROBOT]}.seg"
+                          f"{io[_tick.I_K_SEG]}|bone{io[_tick.I_K_BONE]} clearance "
+                          f"{so[_tick.S_CLR_K]:.3f} m, closing {so[_tick.S_RC_K]:.3g} + "
+                          f"{so[_tick.S_HC_K]:.3g} m/s")
+            release = release and so[_tick.S_GAP_MIN] >= cp.release and \
+                so[_tick.S_BARRIER_MIN] >= cp.release
+        return reason, release
+
+    def _solve_compiled(self, builder: _QPBuilder, holds: bool, work: _Work
+                        ) -> tuple[np.ndarray | None, str | None, str | None, bool, float]:
+        """_solve on the kernel's arrays: daqp (the default backend) takes them as they
+        are, with the unconstrained minimiser when it meets every row (as DaqpSolve); any
+        other backend gets the ShieldQP. Also returns the accepted point's residual."""
+        if builder.blocked:
+            return None, None, "no input can meet " + ", ".join(builder.blocked), False, \
+                math.inf
+        errors = []
+        none_count = 0
+        for name, solve in self._solvers:
+            try:
+                if type(solve) is DaqpSolve:
+                    x = work.x0.copy() if holds else solve.solve_compact(*builder.compact())
+                else:
+                    x = solve(builder())
+            except Exception as exc:  # noqa: BLE001 - any solver failure is data, not a crash
+                errors.append(f"{name} raised {type(exc).__name__}: {exc}")
+                continue
+            if x is None:
+                none_count += 1
+                errors.append(f"{name}: no solution")
+                continue
+            res = builder.residual(x)
+            if res <= self.params.residual_tol:
+                return np.asarray(x, dtype=float), name, None, False, res
+            errors.append(f"{name}: point violates a row by {res:.3g}" if math.isfinite(res)
+                          else f"{name}: non-finite or malformed point")
+        return None, None, "; ".join(errors), none_count < len(self._solvers), math.inf
+
     # ------------------------------------------------------------------ pieces
     def _solve(self, qp: ShieldQP) -> tuple[np.ndarray | None, str | None, str | None, bool]:
         """(x, backend, why infeasible, every backend failed) for the QP."""
@@ -414,3 +658,130 @@ def _brake_shortfall(barriers: Sequence, total: FieldRate, frozen: FieldRate,
         if row.name in rates:
             worst = max(worst, row.bound - rates[row.name])
     return worst
+
+
+def _pack_params(params: CBFParams, dt: float) -> np.ndarray:
+    """The parameters as shields.tick_kernel reads them (its P_* indices)."""
+    cp, sp = params.clearance, params.stop
+    out = np.zeros(_tick.N_PRM)
+    for index, value in (
+            (_tick.P_GAMMA_F, params.gamma_F), (_tick.P_GAMMA_C, params.gamma_c),
+            (_tick.P_K0, params.k0), (_tick.P_K1, params.k1),
+            (_tick.P_GAMMA_V, params.gamma_v), (_tick.P_DELTA1, params.delta1),
+            (_tick.P_DELTA2, params.delta2), (_tick.P_TORQUE_MARGIN, params.torque_margin),
+            (_tick.P_EPS, params.sampling_margin(dt)), (_tick.P_C_MIN, cp.minimum),
+            (_tick.P_C_DECEL, cp.decel), (_tick.P_C_GAMMA, cp.gamma),
+            (_tick.P_C_HORIZON, cp.horizon), (_tick.P_C_MAX_ROWS, cp.max_rows),
+            (_tick.P_C_RELEASE, cp.release), (_tick.P_REACTION, sp.reaction_time),
+            (_tick.P_REST, sp.rest_speed), (_tick.P_RELEASE_MARGIN, sp.release_margin),
+            (_tick.P_EXACT, params.torque_rows == "exact")):
+        out[index] = value
+    return out
+
+
+def _paper_torque_bounds(state: ShieldState, params: CBFParams) -> tuple[np.ndarray, ...]:
+    """The qdd bounds of eq. (5) (torque_rows="paper"), as shields.cbf.kinematic_bounds."""
+    tau = (1.0 - params.torque_margin) * state.tau_max
+    rhs = np.stack([tau - state.bias, -tau - state.bias], axis=-1)
+    acc = np.linalg.solve(state.mass_matrix, rhs)
+    return acc.min(axis=-1), acc.max(axis=-1)
+
+
+class _Work:
+    """The compiled tick's scratch for one problem size, and its views."""
+
+    def __init__(self, n: int, n_j: int, n_l: int, n_b: int, params: CBFParams) -> None:
+        exact = params.torque_rows == "exact"
+        self.n, self.n_j, self.torque = n, n_j, exact
+        self.wsf, self.wsi, self.sizes = _tick.workspace(n, n_j, n_l, n_b,
+                                                         params.clearance.max_rows, exact)
+        (self.basis, self.g, self.fs, self.qvec, self.x0, self.pair_f, self.brake_qdd,
+         self.brake_du, self.so, self.pair_i, self.io) = _tick._views(
+            self.wsf, self.wsi, n, n_j, n_j - 6, n_l, n_b)
+        self.n_x = 1 + n * (n_j - 6)
+        self.m = 1 + n * n_j * (3 if exact else 2)
+        self.zeros = np.zeros((n, n_j))
+        self.no_radius = np.zeros(0)
+        self.no_bones = np.zeros((0, 2), dtype=np.int64)
+        self.out = np.empty(3)
+        self._names: dict[tuple[int, int, int], str] = {}
+
+    def barrier_names(self, ids: np.ndarray, n_bar: int) -> list[str]:
+        """The barrier rows' names (shields.barriers): the field rows, then clearance[..]."""
+        names = list(_FIELD_ROWS)
+        for i, seg, bone in ids[3:n_bar].tolist():
+            name = self._names.get((i, seg, bone))
+            if name is None:
+                name = self._names[(i, seg, bone)] = f"clearance[robot_{i}.seg{seg}|bone{bone}]"
+            names.append(name)
+        return names
+
+
+_FIELD_ROWS = ("field", "robot_share", "lower_bound")
+
+
+class _QPBuilder:
+    """The ShieldQP of a compiled tick, built from its arrays when it is asked for."""
+
+    def __init__(self, work: _Work, P: np.ndarray, q: np.ndarray, Cb: np.ndarray,
+                 barb: np.ndarray, srcb: np.ndarray, n_rows: int, n_bar: int,
+                 names: list[str], flags: list[float], blocked: tuple[str, ...],
+                 c_bounds: tuple[float, float]) -> None:
+        self.work, self.P, self.q, self.Cb, self.barb, self.srcb = work, P, q, Cb, barb, srcb
+        self.n_rows, self.n_bar, self.names, self.flags = n_rows, n_bar, names, flags
+        self.blocked, self.c_bounds = blocked, c_bounds
+        self._qp: ShieldQP | None = None
+
+    def compact(self) -> tuple[np.ndarray, ...]:
+        """(P, q, C, lower, upper) for DaqpSolve.solve_compact."""
+        n_x, rows = self.work.n_x, self.Cb[: self.n_rows]
+        return (self.P, self.q, np.ascontiguousarray(rows[:, :n_x]), rows[:, n_x].copy(),
+                rows[:, n_x + 1].copy())
+
+    def residual(self, x: object) -> float:
+        """shields.qp.residual of x (inf when it is not a finite vector of the QP's size)."""
+        try:
+            x = np.asarray(x, dtype=float)
+        except (TypeError, ValueError):
+            return math.inf
+        if x.shape != (self.work.n_x,):
+            return math.inf
+        return _tick.residual(self.Cb, self.n_rows, x)
+
+    def _row_names(self) -> tuple[np.ndarray, np.ndarray]:
+        work, m = self.work, self.work.m
+        lo_table, hi_table = _name_tables(work.n, work.n_j, work.torque)
+        cols = np.arange(m)
+        return lo_table[self.srcb[:m], cols], hi_table[self.srcb[m: 2 * m], cols]
+
+    def active_names(self, flags: np.ndarray) -> tuple[str, ...]:
+        """active_rows from apply_point's flags: the upper sides, then the lower sides."""
+        up = np.flatnonzero(flags & 1).tolist()
+        lo = np.flatnonzero(flags & 2).tolist()
+        if not up and not lo:
+            return ()
+        lo_names, up_names = self._row_names()
+        m = self.work.m
+        kept = [self.names[b] for b in range(self.n_bar) if self.flags[b] == 1.0]
+        return tuple(up_names[k] if k < m else kept[k - m] for k in up) + tuple(
+            lo_names[k] if k < m else kept[k - m] for k in lo)
+
+    def __call__(self) -> ShieldQP:
+        if self._qp is None:
+            work, m, n_x = self.work, self.work.m, self.work.n_x
+            lo_names, up_names = self._row_names()
+            rows = HardRows(A=self.Cb[:m, :n_x].copy(), lower=self.Cb[:m, n_x + 2].copy(),
+                            upper=self.Cb[:m, n_x + 3].copy(), lower_names=lo_names,
+                            upper_names=up_names, c_bounds=self.c_bounds)
+            bar = self.barb
+            barriers = tuple(BarrierRow(self.names[b], bar[b, :n_x].copy(), float(bar[b, n_x]),
+                                        float(bar[b, n_x + 1]), float(bar[b, n_x + 2]))
+                             for b in range(self.n_bar))
+            kept = np.array([self.names[b] for b in range(self.n_bar)
+                             if self.flags[b] == 1.0], dtype=object)
+            P, q, C, lower, upper = self.compact()
+            self._qp = ShieldQP(P=P, q=q, C=C, lower=lower, upper=upper,
+                                lower_names=np.concatenate((lo_names, kept)),
+                                upper_names=np.concatenate((up_names, kept)), rows=rows,
+                                barriers=barriers, blocked=self.blocked)
+        return self._qp

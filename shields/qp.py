@@ -181,14 +181,20 @@ class DaqpSolve:
         x0 = qp.unconstrained()
         if qp.holds(x0):
             return x0
+        return self.solve_compact(qp.P, qp.q, qp.C, qp.lower, qp.upper)
+
+    def solve_compact(self, P: np.ndarray, q: np.ndarray, C: np.ndarray, lower: np.ndarray,
+                      upper: np.ndarray) -> np.ndarray | None:
+        """daqp on ``lower <= C x <= upper`` (the compact form of a ShieldQP without
+        equality rows), when the unconstrained minimiser does not meet every row."""
         import daqp
 
-        upper = np.minimum(qp.upper, DAQP_INF)
-        lower = np.maximum(qp.lower, -DAQP_INF)
+        upper = np.minimum(upper, DAQP_INF)
+        lower = np.maximum(lower, -DAQP_INF)
         sense = np.zeros(upper.shape, dtype=np.int32)
         # daqp takes writeable buffers only; P is shared read-only across ticks
-        x, _, exitflag, _ = daqp.solve(np.array(qp.P), qp.q, qp.C, upper, lower, sense,
-                                      primal_tol=self.primal_tol)
+        x, _, exitflag, _ = daqp.solve(np.array(P), q, np.ascontiguousarray(C), upper, lower,
+                                      sense, primal_tol=self.primal_tol)
         return np.asarray(x, dtype=float) if exitflag == 1 else None
 
 

@@ -8,6 +8,8 @@ human points. Units are SI (m, rad, s, N, N m).
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -99,7 +101,70 @@ class ShieldState:
         return int(self.q.shape[1])
 
     def validate(self) -> ShieldState:
-        """Check shapes and finiteness; raise ShieldConfigError naming the field."""
+        """Check shapes and finiteness; raise ShieldConfigError naming the field.
+
+        The common case costs one shape pass and one finiteness reduction over every
+        array (:meth:`checked_shapes`, :func:`_all_finite`); the per-field checks, and
+        their messages, run only when that fails.
+        """
+        if self.checked_shapes() is None or not _all_finite(self._arrays()):
+            self._validate_fields()
+        return self
+
+    def checked_shapes(self) -> tuple[int, int, int, int] | None:
+        """(N, J, L, n_o) when every array field has its shape, the scalars are finite
+        numbers and the body fields are valid; None when the per-field checks must decide
+        (:meth:`validate`). Neither the arrays' finiteness nor their dtype is checked."""
+        try:
+            n, j = self.q.shape
+            _, n_seg, _ = self.seg_p0.shape
+            n_o, _ = self.human_p.shape
+            shapes = tuple([a.shape for a in self._arrays()])
+        except (AttributeError, ValueError):  # a non-array field, or a wrong ndim
+            return None
+        if shapes != _expected_shapes(n, j, n_seg, n_o):
+            return None
+        for x in (self.c, self.c_dot, self.field_min, self.dt, self.c_ddot_max, self.m_h,
+                  self.f_min):
+            if not (type(x) is float or isinstance(x, float | int) and not isinstance(
+                    x, bool)) or not math.isfinite(x):
+                return None
+        if not self._bodies_valid(n_seg, n_o):
+            return None
+        return n, j, n_seg, n_o
+
+    def _arrays(self) -> tuple:
+        return (self.q, self.qd, self.clik_a, self.clik_b, self.task_jacobian, self.seg_p0,
+                self.seg_p1, self.seg_v0, self.seg_v1, self.seg_jac0, self.seg_jac1,
+                self.seg_jdqd0, self.seg_jdqd1, self.human_p, self.human_v, self.human_a,
+                self.mass_matrix, self.bias, self.q_min, self.q_max, self.qd_max,
+                self.tau_max, self.delta_u_max)
+
+    def _bodies_valid(self, n_seg: int, n_o: int) -> bool:
+        """Whether the body fields pass _validate_bodies (the last answer is kept, with
+        a copy of what it was given for)."""
+        bodies = (self.seg_radius, self.human_bones, self.bone_radius)
+        if bodies[0] is None and bodies[1] is None and bodies[2] is None:
+            return True
+        if not (type(bodies[0]) is np.ndarray and type(bodies[1]) is np.ndarray
+                and type(bodies[2]) is np.ndarray):
+            return False
+        key = (n_seg, n_o, bodies[1].dtype, bodies[0].shape, bodies[1].shape,
+               bodies[2].shape)
+        content = b"".join([b.tobytes() for b in bodies])
+        last = _BODY_CHECK[0]
+        if last is not None and last[0] == key and last[1] == content:
+            return last[2]
+        try:
+            self._validate_bodies(n_seg, n_o)
+            ok = True
+        except ShieldConfigError:
+            ok = False
+        _BODY_CHECK[0] = (key, content, ok)
+        return ok
+
+    def _validate_fields(self) -> None:
+        """The per-field checks of :meth:`validate`, each with its own message."""
         if self.q.ndim != 2:
             raise ShieldConfigError(f"ShieldState.q must have shape (N, J), got {self.q.shape}")
         n, j = self.q.shape
@@ -109,18 +174,7 @@ class ShieldState:
             )
         n_seg = self.seg_p0.shape[1]
         n_o = self.human_p.shape[0] if self.human_p.ndim == 2 else -1
-        expected = {
-            "q": (n, j), "qd": (n, j), "clik_a": (n, j), "clik_b": (n, j),
-            "task_jacobian": (n, 6, j),
-            "seg_p0": (n, n_seg, 3), "seg_p1": (n, n_seg, 3),
-            "seg_v0": (n, n_seg, 3), "seg_v1": (n, n_seg, 3),
-            "seg_jac0": (n, n_seg, 3, j), "seg_jac1": (n, n_seg, 3, j),
-            "seg_jdqd0": (n, n_seg, 3), "seg_jdqd1": (n, n_seg, 3),
-            "human_p": (n_o, 3), "human_v": (n_o, 3), "human_a": (n_o, 3),
-            "mass_matrix": (n, j, j), "bias": (n, j),
-            "q_min": (j,), "q_max": (j,), "qd_max": (j,), "tau_max": (j,),
-            "delta_u_max": (j,),
-        }
+        expected = dict(zip(_ARRAY_FIELDS, _expected_shapes(n, j, n_seg, n_o), strict=True))
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name in _BODY_FIELDS:
@@ -139,7 +193,6 @@ class ShieldState:
             elif not np.isfinite(value):
                 raise ShieldConfigError(f"ShieldState.{f.name} is not finite: {value}")
         self._validate_bodies(n_seg, n_o)
-        return self
 
     @property
     def has_bodies(self) -> bool:
@@ -177,6 +230,35 @@ class ShieldState:
 
 
 _BODY_FIELDS = ("seg_radius", "human_bones", "bone_radius")
+_ARRAY_FIELDS = (
+    "q", "qd", "clik_a", "clik_b", "task_jacobian", "seg_p0", "seg_p1", "seg_v0", "seg_v1",
+    "seg_jac0", "seg_jac1", "seg_jdqd0", "seg_jdqd1", "human_p", "human_v", "human_a",
+    "mass_matrix", "bias", "q_min", "q_max", "qd_max", "tau_max", "delta_u_max",
+)
+_BODY_CHECK: list = [None]  # (shapes, content, valid) of the last body fields checked
+
+
+@functools.lru_cache(maxsize=32)
+def _expected_shapes(n: int, j: int, n_seg: int, n_o: int) -> tuple[tuple[int, ...], ...]:
+    """The shape of every array field, in _ARRAY_FIELDS order."""
+    nj, seg, hum = (n, j), (n, n_seg, 3), (n_o, 3)
+    return (nj, nj, nj, nj, (n, 6, j), seg, seg, seg, seg, (n, n_seg, 3, j),
+            (n, n_seg, 3, j), seg, seg, hum, hum, hum, (n, j, j), nj,
+            (j,), (j,), (j,), (j,), (j,))
+
+
+def _all_finite(arrays: tuple) -> bool:
+    """Whether every element of every array is finite: one compiled pass (numba), else
+    numpy over the arrays laid end to end."""
+    if _finite_kernel is not None:
+        return bool(_finite_kernel(arrays))
+    return bool(np.isfinite(np.concatenate([np.ravel(a) for a in arrays])).all())
+
+
+try:
+    from shields.tick_kernel import all_finite as _finite_kernel
+except ImportError:  # pragma: no cover - numba missing: numpy
+    _finite_kernel = None
 
 
 @dataclass(frozen=True)
