@@ -85,7 +85,8 @@ def summarize_reports(
 
     status is the worst tick's (and reason its reason), slack and correction the largest,
     active the union of the active rows, unavoidable_ticks the ticks of a clean
-    protective stop (shields.supervisor), clearance the smallest capsule clearance;
+    protective stop (shields.supervisor), clearance the smallest capsule clearance,
+    solvers the backends that solved the step's QPs (a retry shows as a second name);
     with ``timings``, solve_time_s and filter_time_s are the sums of the ticks'
     wall-clock times (not reproducible from the seed).
     """
@@ -94,7 +95,7 @@ def summarize_reports(
             "status": "optimal", "slack": 0.0, "correction": 0.0,
             "active": [], "ticks": 0, "status_counts": dict.fromkeys(STATUSES, 0),
             "reason": None, "unavoidable_ticks": 0, "field_margin": None,
-            "lower_margin": None, "clearance": None,
+            "lower_margin": None, "clearance": None, "solvers": [],
         }
         if timings:
             summary.update(dict.fromkeys(TIMING_KEYS, 0.0))
@@ -115,6 +116,7 @@ def summarize_reports(
         "field_margin": float(reports[-1].field_margin),
         "lower_margin": float(reports[-1].lower_margin),
         "clearance": float(min(r.clearance for r in reports)),
+        "solvers": sorted({r.solver for r in reports if r.solver is not None}),
     }
     if timings:
         summary["solve_time_s"] = float(sum(r.solve_time_s for r in reports))

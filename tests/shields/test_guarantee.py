@@ -124,6 +124,16 @@ def test_stepping_in_is_unavoidable_and_no_worse_than_the_oracle(runs):
     assert ep.robot_caused_ticks == ep.unavoidable_ticks <= floor.robot_caused_ticks
 
 
+def test_a_human_charging_the_load_at_the_cells_field_min_is_no_worse_than_the_oracle(runs):
+    """Issue 13: the charging human against the shipped F-bar_min = 68, where no braking
+    avoids every violation: the shield's robot-caused ticks do not exceed the oracle's."""
+    ep = runs("charges_load_cell", "paper", 0)
+    floor = runs("charges_load_cell", "paper", 0, oracle=True)
+    assert floor.violation_ticks > 0 and ep.violation_ticks > 0    # the human gets in
+    assert ep.robot_caused_ticks <= floor.robot_caused_ticks, (ep.summary(), floor.summary())
+    assert ep.robot_caused_ticks == ep.unavoidable_ticks and ep.moving_contact_ticks == 0
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", PAPER_FMIN_SCENARIOS)
 @pytest.mark.parametrize("policy", POLICIES)

@@ -38,7 +38,8 @@ CHARGE_STOP_RADIUS = 0.6
 EQUIVALENCE_CYCLES = 70      # the charge reaches the formation at t ~ 5.5 s
 SHIELD_KEYS = {
     "status", "slack", "correction", "active", "ticks", "status_counts", "reason",
-    "unavoidable_ticks", "field_margin", "lower_margin", "clearance", "fallback_total",
+    "unavoidable_ticks", "field_margin", "lower_margin", "clearance", "solvers",
+    "fallback_total",
 }
 
 
