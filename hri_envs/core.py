@@ -139,7 +139,6 @@ class TickRecord:
     moving_contact: bool = False
     protective_stop: bool = False
     unavoidable_violation: bool = False
-    unavoidable_carry: bool = False
 
 
 class TransportCore:
@@ -243,7 +242,6 @@ class TransportCore:
         else:
             self._human = None
         self._qdd = np.zeros_like(self.q0)
-        self._last_avoidable_robot_caused = False
         self._refresh(qdd_applied=self._qdd)
         self._ready = True
         self.task_complete = False
@@ -446,10 +444,6 @@ class TransportCore:
         contact = bool(self.min_distance <= 0.0)
         stop = command is not None and command.protective_stop
         unavoidable = robot_caused and command is not None and command.unavoidable
-        # the tick before a clean stop's onset was certified at its start: what the human
-        # began during it, the braking oracle could not have answered earlier either
-        carry = bool(command is not None and command.onset and self._last_avoidable_robot_caused)
-        self._last_avoidable_robot_caused = robot_caused and not unavoidable
         err = self._clik.error.reshape(self.n_robots, 6)
         return TickRecord(
             t=self.t, c=self.c, c_dot=self.c_dot, c_ddot=float(c_ddot),
@@ -469,7 +463,6 @@ class TransportCore:
             moving_contact=contact and not stopped,
             protective_stop=stop,
             unavoidable_violation=unavoidable,
-            unavoidable_carry=carry,
         )
 
 

@@ -56,8 +56,8 @@ key                               content
 ``robot_caused_violation_ticks``  number of robot-caused violating ticks (robots' share of
                                   dF/dt below -1e-6 F_min per s, hri_envs.core.SafetySpec)
 ``unavoidable_violation_ticks``   the robot-caused ones that a braking oracle could not
-                                  avoid either (ticks of a clean protective stop and the
-                                  tick before its onset; shields.supervisor)
+                                  avoid either (ticks of a clean protective stop before
+                                  rest; shields.supervisor, docs/SHIELD.md E)
 ``min_distance``                  min true human-robot surface distance (m, inf: no human)
 ``contact``                       human-robot contact at the last tick
 ``contact_ticks``                 ticks with contact

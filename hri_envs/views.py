@@ -193,7 +193,7 @@ def step_info(
             sum(r.robot_caused_violation for r in records)
         ),
         "unavoidable_violation_ticks": int(
-            sum(r.unavoidable_violation + r.unavoidable_carry for r in records)
+            sum(r.unavoidable_violation for r in records)
         ),
         "min_distance": float(min(r.min_distance for r in records)),
         "contact": bool(last.contact),

@@ -196,9 +196,7 @@ class ControlCommand:
             conditions could not be met, after a tick that met them all: from then on
             the robots do what the braking oracle of DESIGN.md 5 does, so a robot-caused
             violation of such a tick is counted as unavoidable.
-        onset: the first tick of such a stop. The tick before it was certified at its
-            start, so whatever the human began during it the oracle could not have
-            answered earlier either: its robot-caused violation counts as unavoidable.
+        onset: the first tick of such a stop (informational).
     """
 
     c_ddot: float
