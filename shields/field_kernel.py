@@ -207,9 +207,9 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
 
     p0, p1, v0, v1 (N, L, 3): the segments' ends and their velocities; hp (n_o, 3): the
     human points; hv, ha (V, n_o, 3): each variant's velocities and accelerations;
-    twin (V,): the first variant with the same velocities and accelerations (a variant whose twin runs the same pass on a segment
-    reuses its node sums there: the gated and the ungated field of one human share every
-    uncut segment); gated (V,) bool. Writes
+    twin (V,): the first variant with the same velocities and accelerations (a variant
+    whose twin runs the same pass on a segment reuses its node sums there: the gated and
+    the ungated field of one human share every uncut segment); gated (V,) bool. Writes
     per_robot (V, N), w_per_robot (V, N), weights (V, 2, N, L, 3) and counts (V, 2): the
     node count and the number of segments cut into speed pieces (none: the gate changed
     nothing, the result equals the ungated one); returns the node count, or -1 if an

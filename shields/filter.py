@@ -23,14 +23,18 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from shields.barriers import FieldRate, clearance_barrier, clearance_rows, field_rate, field_rows
+from shields.barriers import (
+    FieldRate,
+    clearance_barrier,
+    clearance_rows,
+    field_rate,
+    field_rows,
+)
 from shields.brake import Brake, protective_brake
 from shields.cbf import build_hard_rows, null_space_basis
 from shields.clearance import Clearances, clearances
 from shields.errors import ShieldConfigError
 from shields.params import CBFParams
-from shields.barriers import BarrierRow
-from shields.cbf import HardRows, _name_tables
 from shields.qp import (
     DaqpSolve,
     ShieldQP,
@@ -45,7 +49,9 @@ from shields.state import ControlCommand, ShieldState
 from shields.supervisor import Checks, Supervisor
 
 try:  # the compiled tick (numba is a runtime dependency; numpy is the reference)
+    from shields import tick_arrays as _arrays
     from shields import tick_kernel as _tick
+    from shields import tick_layout as _lay
 except ImportError:  # pragma: no cover - numba missing: the numpy reference
     _tick = None
 
@@ -393,7 +399,7 @@ class SafetyFilter:
                 self._checked_field = (state.m_h, state.f_min)
         prm = self.params
         if self._prm is None or self._prm[0] != state.dt:
-            self._prm = (state.dt, _pack_params(prm, state.dt))
+            self._prm = (state.dt, _arrays.pack_params(prm, state.dt))
         q, seg_radius, bones, bone_radius = (state.q, state.seg_radius, state.human_bones,
                                              state.bone_radius)
         has_bodies = seg_radius is not None
@@ -409,12 +415,12 @@ class SafetyFilter:
         key = (n, n_j, n_l, n_b)
         work = self._work.get(key)
         if work is None:
-            work = self._work[key] = _Work(n, n_j, n_l, n_b, prm)
+            work = self._work[key] = _arrays.TickWork(n, n_j, n_l, n_b, prm)
         fs = self._fields(state)
         total, frozen, lower = fs.total, fs.frozen, fs.lower
         if prm.torque_rows == "paper":
             try:
-                acc_lo, acc_hi = _paper_torque_bounds(state, prm)
+                acc_lo, acc_hi = _arrays.paper_torque_bounds(state, prm)
             except (TypeError, ValueError, np.linalg.LinAlgError):
                 return None
         else:
@@ -441,33 +447,33 @@ class SafetyFilter:
         except (TypeError, ValueError, AttributeError):  # a type the kernel does not take
             return None
         io = work.io.tolist()
-        if io[_tick.I_STATUS] == 2:
+        if io[_lay.I_STATUS] == 2:
             # an ill-conditioned task Jacobian: the reference's SVD basis, whose choice
             # among the null directions the QR's would not repeat (tick_kernel.condition)
             work.basis[...] = null_space_basis(state.task_jacobian)
-            work.io[_tick.I_BASIS_GIVEN] = 1
+            work.io[_lay.I_BASIS_GIVEN] = 1
             try:
                 _tick.shield_tick(*args)
             finally:
-                work.io[_tick.I_BASIS_GIVEN] = 0
+                work.io[_lay.I_BASIS_GIVEN] = 0
             io = work.io.tolist()
-        if io[_tick.I_STATUS] == 0:
+        if io[_lay.I_STATUS] == 0:
             return None  # the reference raises the message
         if not math.isfinite(c_val):
             raise ShieldConfigError(f"c_ddot must be finite, got {c_ddot}")
         so = work.so.tolist()
         m, n_x = work.m, work.n_x
-        n_bar, n_kept = io[_tick.I_N_BAR], io[_tick.I_N_KEPT]
+        n_bar, n_kept = io[_lay.I_N_BAR], io[_lay.I_N_KEPT]
         n_rows = m + n_kept
         flags = barb[:n_bar, n_x + 4].tolist()
         names = work.barrier_names(srcb[2 * m:].reshape(-1, 3), n_bar)
         blocked = tuple(names[b] for b in range(n_bar) if flags[b] == 2.0)
         qvec = work.qvec.copy()
-        builder = _QPBuilder(work, self._cost_matrix(n_x), qvec, Cb, barb, srcb, n_rows,
-                             n_bar, names, flags, blocked, (so[_tick.S_C_LO],
-                                                            so[_tick.S_C_HI]))
-        at_rest = so[_tick.S_MAX_QD] <= prm.stop.rest_speed
-        approach, release_ok = self._approach_compiled(so, io)
+        builder = _arrays.CompiledQP(work, self._cost_matrix(n_x), qvec, Cb, barb, srcb,
+                                     n_rows, n_bar, names, flags, blocked,
+                                     (so[_lay.S_C_LO], so[_lay.S_C_HI]))
+        at_rest = so[_lay.S_MAX_QD] <= prm.stop.rest_speed
+        approach, release_ok = _arrays.approach(so, io, prm)
 
         need_qp = self.supervisor.mode == "move" or (at_rest and release_ok and approach is None)
         solve_time = 0.0
@@ -475,7 +481,7 @@ class SafetyFilter:
         if need_qp:
             t0 = time.perf_counter()
             x, solver, infeasible, failed, res = self._solve_compiled(
-                builder, io[_tick.I_HOLDS] == 1, work)
+                builder, io[_lay.I_HOLDS] == 1, work)
             solve_time = time.perf_counter() - t0
         checks = Checks(qp_ok=x is not None or not need_qp, solver_failed=failed,
                         infeasible=infeasible, approach=approach, at_rest=at_rest,
@@ -493,7 +499,7 @@ class SafetyFilter:
             c_out, slack, correction = out.tolist()
             active = builder.active_names(active_flags)
         else:
-            c_out, slack, res = so[_tick.S_BRAKE_C_DDOT], so[_tick.S_BRAKE_SLACK], math.inf
+            c_out, slack, res = so[_lay.S_BRAKE_C_DDOT], so[_lay.S_BRAKE_SLACK], math.inf
             du_out = work.brake_du.copy()
             correction = _tick.correction(c_out, c_val, du_out, du, state.c_ddot_max, du_max)
             active = ()
@@ -509,8 +515,8 @@ class SafetyFilter:
             correction=correction, solve_time_s=solve_time,
             filter_time_s=time.perf_counter() - start,
             active=active, field=total_value, field_margin=total_value - state.field_min,
-            lower_margin=lower_value - state.field_min, clearance=so[_tick.S_CLR_MIN],
-            stop_time=so[_tick.S_STOP_TIME], mu1=fs_t[1], mu2=mu2, mu3=fs_t[2],
+            lower_margin=lower_value - state.field_min, clearance=so[_lay.S_CLR_MIN],
+            stop_time=so[_lay.S_STOP_TIME], mu1=fs_t[1], mu2=mu2, mu3=fs_t[2],
             residual=res, solver=solver if decision.apply_qp else None,
         )
         command = ControlCommand(c_out, du_out, protective_stop=not decision.apply_qp,
@@ -523,30 +529,9 @@ class SafetyFilter:
             self._cost[n_x] = cost_matrix(n_x, self.params)
         return self._cost[n_x]
 
-    def _approach_compiled(self, so: list[float], io: list[int]) -> tuple[str | None, bool]:
-        """_approach from the kernel's numbers (the same tests and messages)."""
-        stop = self.params.stop
-        margin, predicted = so[_tick.S_MARGIN], so[_tick.S_PREDICTED]
-        reason = None
-        if predicted < 0.0:
-            reason = (f"field approach: F - F_min - eps = {margin:.3g}, human share "
-                      f"{so[_tick.S_HUMAN]:.3g}/s, robots' share braking "
-                      f"{so[_tick.S_ROBOTS]:.3g}/s over {so[_tick.S_HORIZON]:.3g} s")
-        release = (margin >= stop.release_margin and predicted >= stop.release_margin
-                   and so[_tick.S_LOWER_MARGIN] >= stop.release_margin)
-        if io[_tick.I_N_PAIRS]:
-            cp = self.params.clearance
-            if so[_tick.S_GAP_K] < 0.0 and reason is None:
-                reason = (f"clearance approach: robot_{io[_tick.I_K_ROBOT]}.seg"
-                          f"{io[_tick.I_K_SEG]}|bone{io[_tick.I_K_BONE]} clearance "
-                          f"{so[_tick.S_CLR_K]:.3f} m, closing {so[_tick.S_RC_K]:.3g} + "
-                          f"{so[_tick.S_HC_K]:.3g} m/s")
-            release = release and so[_tick.S_GAP_MIN] >= cp.release and \
-                so[_tick.S_BARRIER_MIN] >= cp.release
-        return reason, release
-
-    def _solve_compiled(self, builder: _QPBuilder, holds: bool, work: _Work
-                        ) -> tuple[np.ndarray | None, str | None, str | None, bool, float]:
+    def _solve_compiled(
+        self, builder: _arrays.CompiledQP, holds: bool, work: _arrays.TickWork,
+    ) -> tuple[np.ndarray | None, str | None, str | None, bool, float]:
         """_solve on the kernel's arrays: daqp (the default backend) takes them as they
         are, with the unconstrained minimiser when it meets every row (as DaqpSolve); any
         other backend gets the ShieldQP. Also returns the accepted point's residual."""
@@ -658,130 +643,3 @@ def _brake_shortfall(barriers: Sequence, total: FieldRate, frozen: FieldRate,
         if row.name in rates:
             worst = max(worst, row.bound - rates[row.name])
     return worst
-
-
-def _pack_params(params: CBFParams, dt: float) -> np.ndarray:
-    """The parameters as shields.tick_kernel reads them (its P_* indices)."""
-    cp, sp = params.clearance, params.stop
-    out = np.zeros(_tick.N_PRM)
-    for index, value in (
-            (_tick.P_GAMMA_F, params.gamma_F), (_tick.P_GAMMA_C, params.gamma_c),
-            (_tick.P_K0, params.k0), (_tick.P_K1, params.k1),
-            (_tick.P_GAMMA_V, params.gamma_v), (_tick.P_DELTA1, params.delta1),
-            (_tick.P_DELTA2, params.delta2), (_tick.P_TORQUE_MARGIN, params.torque_margin),
-            (_tick.P_EPS, params.sampling_margin(dt)), (_tick.P_C_MIN, cp.minimum),
-            (_tick.P_C_DECEL, cp.decel), (_tick.P_C_GAMMA, cp.gamma),
-            (_tick.P_C_HORIZON, cp.horizon), (_tick.P_C_MAX_ROWS, cp.max_rows),
-            (_tick.P_C_RELEASE, cp.release), (_tick.P_REACTION, sp.reaction_time),
-            (_tick.P_REST, sp.rest_speed), (_tick.P_RELEASE_MARGIN, sp.release_margin),
-            (_tick.P_EXACT, params.torque_rows == "exact")):
-        out[index] = value
-    return out
-
-
-def _paper_torque_bounds(state: ShieldState, params: CBFParams) -> tuple[np.ndarray, ...]:
-    """The qdd bounds of eq. (5) (torque_rows="paper"), as shields.cbf.kinematic_bounds."""
-    tau = (1.0 - params.torque_margin) * state.tau_max
-    rhs = np.stack([tau - state.bias, -tau - state.bias], axis=-1)
-    acc = np.linalg.solve(state.mass_matrix, rhs)
-    return acc.min(axis=-1), acc.max(axis=-1)
-
-
-class _Work:
-    """The compiled tick's scratch for one problem size, and its views."""
-
-    def __init__(self, n: int, n_j: int, n_l: int, n_b: int, params: CBFParams) -> None:
-        exact = params.torque_rows == "exact"
-        self.n, self.n_j, self.torque = n, n_j, exact
-        self.wsf, self.wsi, self.sizes = _tick.workspace(n, n_j, n_l, n_b,
-                                                         params.clearance.max_rows, exact)
-        (self.basis, self.g, self.fs, self.qvec, self.x0, self.pair_f, self.brake_qdd,
-         self.brake_du, self.so, self.pair_i, self.io) = _tick._views(
-            self.wsf, self.wsi, n, n_j, n_j - 6, n_l, n_b)
-        self.n_x = 1 + n * (n_j - 6)
-        self.m = 1 + n * n_j * (3 if exact else 2)
-        self.zeros = np.zeros((n, n_j))
-        self.no_radius = np.zeros(0)
-        self.no_bones = np.zeros((0, 2), dtype=np.int64)
-        self.out = np.empty(3)
-        self._names: dict[tuple[int, int, int], str] = {}
-
-    def barrier_names(self, ids: np.ndarray, n_bar: int) -> list[str]:
-        """The barrier rows' names (shields.barriers): the field rows, then clearance[..]."""
-        names = list(_FIELD_ROWS)
-        for i, seg, bone in ids[3:n_bar].tolist():
-            name = self._names.get((i, seg, bone))
-            if name is None:
-                name = self._names[(i, seg, bone)] = f"clearance[robot_{i}.seg{seg}|bone{bone}]"
-            names.append(name)
-        return names
-
-
-_FIELD_ROWS = ("field", "robot_share", "lower_bound")
-
-
-class _QPBuilder:
-    """The ShieldQP of a compiled tick, built from its arrays when it is asked for."""
-
-    def __init__(self, work: _Work, P: np.ndarray, q: np.ndarray, Cb: np.ndarray,
-                 barb: np.ndarray, srcb: np.ndarray, n_rows: int, n_bar: int,
-                 names: list[str], flags: list[float], blocked: tuple[str, ...],
-                 c_bounds: tuple[float, float]) -> None:
-        self.work, self.P, self.q, self.Cb, self.barb, self.srcb = work, P, q, Cb, barb, srcb
-        self.n_rows, self.n_bar, self.names, self.flags = n_rows, n_bar, names, flags
-        self.blocked, self.c_bounds = blocked, c_bounds
-        self._qp: ShieldQP | None = None
-
-    def compact(self) -> tuple[np.ndarray, ...]:
-        """(P, q, C, lower, upper) for DaqpSolve.solve_compact."""
-        n_x, rows = self.work.n_x, self.Cb[: self.n_rows]
-        return (self.P, self.q, np.ascontiguousarray(rows[:, :n_x]), rows[:, n_x].copy(),
-                rows[:, n_x + 1].copy())
-
-    def residual(self, x: object) -> float:
-        """shields.qp.residual of x (inf when it is not a finite vector of the QP's size)."""
-        try:
-            x = np.asarray(x, dtype=float)
-        except (TypeError, ValueError):
-            return math.inf
-        if x.shape != (self.work.n_x,):
-            return math.inf
-        return _tick.residual(self.Cb, self.n_rows, x)
-
-    def _row_names(self) -> tuple[np.ndarray, np.ndarray]:
-        work, m = self.work, self.work.m
-        lo_table, hi_table = _name_tables(work.n, work.n_j, work.torque)
-        cols = np.arange(m)
-        return lo_table[self.srcb[:m], cols], hi_table[self.srcb[m: 2 * m], cols]
-
-    def active_names(self, flags: np.ndarray) -> tuple[str, ...]:
-        """active_rows from apply_point's flags: the upper sides, then the lower sides."""
-        up = np.flatnonzero(flags & 1).tolist()
-        lo = np.flatnonzero(flags & 2).tolist()
-        if not up and not lo:
-            return ()
-        lo_names, up_names = self._row_names()
-        m = self.work.m
-        kept = [self.names[b] for b in range(self.n_bar) if self.flags[b] == 1.0]
-        return tuple(up_names[k] if k < m else kept[k - m] for k in up) + tuple(
-            lo_names[k] if k < m else kept[k - m] for k in lo)
-
-    def __call__(self) -> ShieldQP:
-        if self._qp is None:
-            work, m, n_x = self.work, self.work.m, self.work.n_x
-            lo_names, up_names = self._row_names()
-            rows = HardRows(A=self.Cb[:m, :n_x].copy(), lower=self.Cb[:m, n_x + 2].copy(),
-                            upper=self.Cb[:m, n_x + 3].copy(), lower_names=lo_names,
-                            upper_names=up_names, c_bounds=self.c_bounds)
-            bar = self.barb
-            barriers = tuple(BarrierRow(self.names[b], bar[b, :n_x].copy(), float(bar[b, n_x]),
-                                        float(bar[b, n_x + 1]), float(bar[b, n_x + 2]))
-                             for b in range(self.n_bar))
-            kept = np.array([self.names[b] for b in range(self.n_bar)
-                             if self.flags[b] == 1.0], dtype=object)
-            P, q, C, lower, upper = self.compact()
-            self._qp = ShieldQP(P=P, q=q, C=C, lower=lower, upper=upper,
-                                lower_names=np.concatenate((lo_names, kept)),
-                                upper_names=np.concatenate((up_names, kept)), rows=rows,
-                                barriers=barriers, blocked=self.blocked)
-        return self._qp

@@ -1,0 +1,171 @@
+"""The Python side of the compiled shield tick (shields.tick_kernel, SafetyFilter's
+"numba" backend): the parameters packed for it, its scratch per problem size, the QP
+rebuilt from its arrays when it is asked for, and the approach tests' messages from its
+numbers. The decisions stay in shields.filter and shields.supervisor.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from shields import tick_kernel as _tick
+from shields import tick_layout as _lay
+from shields.barriers import BarrierRow
+from shields.cbf import HardRows, _name_tables
+from shields.params import CBFParams
+from shields.qp import ShieldQP
+from shields.state import ShieldState
+
+
+def pack_params(params: CBFParams, dt: float) -> np.ndarray:
+    """The parameters as shields.tick_kernel reads them (its P_* indices)."""
+    cp, sp = params.clearance, params.stop
+    out = np.zeros(_lay.N_PRM)
+    for index, value in (
+            (_lay.P_GAMMA_F, params.gamma_F), (_lay.P_GAMMA_C, params.gamma_c),
+            (_lay.P_K0, params.k0), (_lay.P_K1, params.k1),
+            (_lay.P_GAMMA_V, params.gamma_v), (_lay.P_DELTA1, params.delta1),
+            (_lay.P_DELTA2, params.delta2), (_lay.P_TORQUE_MARGIN, params.torque_margin),
+            (_lay.P_EPS, params.sampling_margin(dt)), (_lay.P_C_MIN, cp.minimum),
+            (_lay.P_C_DECEL, cp.decel), (_lay.P_C_GAMMA, cp.gamma),
+            (_lay.P_C_HORIZON, cp.horizon), (_lay.P_C_MAX_ROWS, cp.max_rows),
+            (_lay.P_C_RELEASE, cp.release), (_lay.P_REACTION, sp.reaction_time),
+            (_lay.P_REST, sp.rest_speed), (_lay.P_RELEASE_MARGIN, sp.release_margin),
+            (_lay.P_EXACT, params.torque_rows == "exact")):
+        out[index] = value
+    return out
+
+
+def paper_torque_bounds(state: ShieldState, params: CBFParams) -> tuple[np.ndarray, ...]:
+    """The qdd bounds of eq. (5) (torque_rows="paper"), as shields.cbf.kinematic_bounds."""
+    tau = (1.0 - params.torque_margin) * state.tau_max
+    rhs = np.stack([tau - state.bias, -tau - state.bias], axis=-1)
+    acc = np.linalg.solve(state.mass_matrix, rhs)
+    return acc.min(axis=-1), acc.max(axis=-1)
+
+
+class TickWork:
+    """The compiled tick's scratch for one problem size, and its views."""
+
+    def __init__(self, n: int, n_j: int, n_l: int, n_b: int, params: CBFParams) -> None:
+        exact = params.torque_rows == "exact"
+        self.n, self.n_j, self.torque = n, n_j, exact
+        self.wsf, self.wsi, self.sizes = _lay.workspace(n, n_j, n_l, n_b,
+                                                         params.clearance.max_rows, exact)
+        (self.basis, self.g, self.fs, self.qvec, self.x0, self.pair_f, self.brake_qdd,
+         self.brake_du, self.so, self.pair_i, self.io) = _lay.views(
+            self.wsf, self.wsi, n, n_j, n_j - 6, n_l, n_b)
+        self.n_x = 1 + n * (n_j - 6)
+        self.m = 1 + n * n_j * (3 if exact else 2)
+        self.zeros = np.zeros((n, n_j))
+        self.no_radius = np.zeros(0)
+        self.no_bones = np.zeros((0, 2), dtype=np.int64)
+        self.out = np.empty(3)
+        self._names: dict[tuple[int, int, int], str] = {}
+
+    def barrier_names(self, ids: np.ndarray, n_bar: int) -> list[str]:
+        """The barrier rows' names (shields.barriers): the field rows, then clearance[..]."""
+        names = list(_FIELD_ROWS)
+        for i, seg, bone in ids[3:n_bar].tolist():
+            name = self._names.get((i, seg, bone))
+            if name is None:
+                name = self._names[(i, seg, bone)] = f"clearance[robot_{i}.seg{seg}|bone{bone}]"
+            names.append(name)
+        return names
+
+
+_FIELD_ROWS = ("field", "robot_share", "lower_bound")
+
+
+class CompiledQP:
+    """The ShieldQP of a compiled tick, built from its arrays when it is asked for."""
+
+    def __init__(self, work: TickWork, P: np.ndarray, q: np.ndarray, Cb: np.ndarray,
+                 barb: np.ndarray, srcb: np.ndarray, n_rows: int, n_bar: int,
+                 names: list[str], flags: list[float], blocked: tuple[str, ...],
+                 c_bounds: tuple[float, float]) -> None:
+        self.work, self.P, self.q, self.Cb, self.barb, self.srcb = work, P, q, Cb, barb, srcb
+        self.n_rows, self.n_bar, self.names, self.flags = n_rows, n_bar, names, flags
+        self.blocked, self.c_bounds = blocked, c_bounds
+        self._qp: ShieldQP | None = None
+
+    def compact(self) -> tuple[np.ndarray, ...]:
+        """(P, q, C, lower, upper) for DaqpSolve.solve_compact."""
+        n_x, rows = self.work.n_x, self.Cb[: self.n_rows]
+        return (self.P, self.q, np.ascontiguousarray(rows[:, :n_x]), rows[:, n_x].copy(),
+                rows[:, n_x + 1].copy())
+
+    def residual(self, x: object) -> float:
+        """shields.qp.residual of x (inf when it is not a finite vector of the QP's size)."""
+        try:
+            x = np.asarray(x, dtype=float)
+        except (TypeError, ValueError):
+            return math.inf
+        if x.shape != (self.work.n_x,):
+            return math.inf
+        return _tick.residual(self.Cb, self.n_rows, x)
+
+    def _row_names(self) -> tuple[np.ndarray, np.ndarray]:
+        work, m = self.work, self.work.m
+        lo_table, hi_table = _name_tables(work.n, work.n_j, work.torque)
+        cols = np.arange(m)
+        return lo_table[self.srcb[:m], cols], hi_table[self.srcb[m: 2 * m], cols]
+
+    def active_names(self, flags: np.ndarray) -> tuple[str, ...]:
+        """active_rows from apply_point's flags: the upper sides, then the lower sides."""
+        up = np.flatnonzero(flags & 1).tolist()
+        lo = np.flatnonzero(flags & 2).tolist()
+        if not up and not lo:
+            return ()
+        lo_names, up_names = self._row_names()
+        m = self.work.m
+        kept = [self.names[b] for b in range(self.n_bar) if self.flags[b] == 1.0]
+        return tuple(up_names[k] if k < m else kept[k - m] for k in up) + tuple(
+            lo_names[k] if k < m else kept[k - m] for k in lo)
+
+    def __call__(self) -> ShieldQP:
+        if self._qp is None:
+            m, n_x = self.work.m, self.work.n_x
+            lo_names, up_names = self._row_names()
+            rows = HardRows(A=self.Cb[:m, :n_x].copy(), lower=self.Cb[:m, n_x + 2].copy(),
+                            upper=self.Cb[:m, n_x + 3].copy(), lower_names=lo_names,
+                            upper_names=up_names, c_bounds=self.c_bounds)
+            bar = self.barb
+            barriers = tuple(BarrierRow(self.names[b], bar[b, :n_x].copy(), float(bar[b, n_x]),
+                                        float(bar[b, n_x + 1]), float(bar[b, n_x + 2]))
+                             for b in range(self.n_bar))
+            kept = np.array([self.names[b] for b in range(self.n_bar)
+                             if self.flags[b] == 1.0], dtype=object)
+            P, q, C, lower, upper = self.compact()
+            self._qp = ShieldQP(P=P, q=q, C=C, lower=lower, upper=upper,
+                                lower_names=np.concatenate((lo_names, kept)),
+                                upper_names=np.concatenate((up_names, kept)), rows=rows,
+                                barriers=barriers, blocked=self.blocked)
+        return self._qp
+
+
+def approach(so: list[float], io: list[int], params: CBFParams) -> tuple[str | None, bool]:
+    """SafetyFilter._approach from the kernel's numbers: (the reason the field or a
+    clearance approach gives to stop, or None; whether they allow a release), with the
+    same tests and messages."""
+    stop = params.stop
+    margin, predicted = so[_lay.S_MARGIN], so[_lay.S_PREDICTED]
+    reason = None
+    if predicted < 0.0:
+        reason = (f"field approach: F - F_min - eps = {margin:.3g}, human share "
+                  f"{so[_lay.S_HUMAN]:.3g}/s, robots' share braking "
+                  f"{so[_lay.S_ROBOTS]:.3g}/s over {so[_lay.S_HORIZON]:.3g} s")
+    release = (margin >= stop.release_margin and predicted >= stop.release_margin
+               and so[_lay.S_LOWER_MARGIN] >= stop.release_margin)
+    if io[_lay.I_N_PAIRS]:
+        cp = params.clearance
+        if so[_lay.S_GAP_K] < 0.0 and reason is None:
+            reason = (f"clearance approach: robot_{io[_lay.I_K_ROBOT]}.seg"
+                      f"{io[_lay.I_K_SEG]}|bone{io[_lay.I_K_BONE]} clearance "
+                      f"{so[_lay.S_CLR_K]:.3f} m, closing {so[_lay.S_RC_K]:.3g} + "
+                      f"{so[_lay.S_HC_K]:.3g} m/s")
+        release = release and so[_lay.S_GAP_MIN] >= cp.release and \
+            so[_lay.S_BARRIER_MIN] >= cp.release
+    return reason, release
