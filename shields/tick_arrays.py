@@ -47,9 +47,14 @@ def paper_torque_bounds(state: ShieldState, params: CBFParams) -> tuple[np.ndarr
 
 
 class TickWork:
-    """The compiled tick's scratch for one problem size, and its views."""
+    """The compiled tick's scratch for one problem size, and its views into it.
+
+    A copy (pickle, deepcopy) is a fresh allocation: copied views would no longer share
+    the scratch that the kernel writes, and no tick reads what an earlier one left.
+    """
 
     def __init__(self, n: int, n_j: int, n_l: int, n_b: int, params: CBFParams) -> None:
+        self._args = (n, n_j, n_l, n_b, params)
         exact = params.torque_rows == "exact"
         self.n, self.n_j, self.torque = n, n_j, exact
         self.wsf, self.wsi, self.sizes = _lay.workspace(n, n_j, n_l, n_b,
@@ -64,6 +69,9 @@ class TickWork:
         self.no_bones = np.zeros((0, 2), dtype=np.int64)
         self.out = np.empty(3)
         self._names: dict[tuple[int, int, int], str] = {}
+
+    def __reduce__(self) -> tuple:
+        return (TickWork, self._args)
 
     def barrier_names(self, ids: np.ndarray, n_bar: int) -> list[str]:
         """The barrier rows' names (shields.barriers): the field rows, then clearance[..]."""
