@@ -24,7 +24,7 @@ from shield_scenarios import SCENARIOS, run_episode
 from shields.cbf import null_space_basis
 from shields.filter import FieldSet, SafetyFilter
 from shields.params import CBFParams
-from shields.tick_kernel import CONDITION_FLOOR, null_bases
+from shields.tick_basis import CONDITION_FLOOR, null_bases
 
 TOL = 1e-9
 EXACT = ("status", "reason", "unavoidable", "onset", "active", "solver")
@@ -73,7 +73,7 @@ def assert_same_tick(fast, ref, where: str = "") -> None:
 def assert_same_qp(fast, ref, state) -> None:
     """The same rows, bounds and names; the coefficients equal once mapped to delta_u."""
     qa, qb = fast.qp, ref.qp
-    assert qa.C.shape == qb.C.shape and qa.blocked == qb.blocked
+    assert qa.C.shape == qb.C.shape and untied(qa.blocked) == untied(qb.blocked)
     # the clearance rows come sorted by their barrier value; two pairs whose closest
     # point is the same human joint tie to rounding, and either order is the same QP:
     # compare in one canonical order (value, ties to TOL by name)
@@ -204,7 +204,7 @@ def _pair(state, field, params=None, **kw):
 def test_compiled_tick_matches_the_reference_on_synthetic_states(mode, bodies) -> None:
     """Random states (near the limits or not, with capsules or not), fields from far above
     to below F_min, adversarial actions: every tick the same."""
-    rng = np.random.default_rng(hash((mode, bodies)) % 2**32)
+    rng = np.random.default_rng(10 + 2 * ("exact", "paper").index(mode) + int(bodies))
     params = CBFParams(torque_rows=mode)
     statuses = set()
     for i in range(40):
