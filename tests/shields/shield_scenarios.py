@@ -36,6 +36,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from agents.policies import AdversarialPolicy, PaperController, RandomPolicy
+from agents.residual import residual_sum
 from hri_envs.cell import WorkCell
 from hri_envs.core import CELL_FIELD_MIN, PAPER_FIELD_MIN
 from hri_envs.human import MAX_WALKING_SPEED
@@ -282,6 +283,23 @@ SCENARIOS: dict[str, Callable[..., Scenario]] = {
     "charges_load_cell": charges_load_cell,
 }
 POLICIES = ("paper", "random", "adversarial")
+#: Policies run on part of the battery only: "residual" is an exploring residual agent
+#: (agents.residual: the paper's controller plus a uniform random residual).
+EXTRA_POLICIES = ("residual",)
+
+
+class RandomResidualPolicy:
+    """What a residual RL agent does while it explores: clip(paper action + u, box) with
+    u uniform over the whole action box (agents.residual.residual_sum), seeded."""
+
+    def __init__(self, seed: int) -> None:
+        self.base = PaperController()
+        self.rng = np.random.default_rng(seed)
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True):
+        base, _ = self.base.predict(obs)
+        residual = self.rng.uniform(-1.0, 1.0, size=np.shape(base))
+        return residual_sum(base, residual, -1.0, 1.0), None
 
 
 def make_policy(name: str, seed: int):
@@ -291,7 +309,9 @@ def make_policy(name: str, seed: int):
         return RandomPolicy(seed)
     if name == "adversarial":
         return AdversarialPolicy()
-    raise ValueError(f"unknown policy {name!r}; known: {POLICIES}")
+    if name == "residual":
+        return RandomResidualPolicy(seed)
+    raise ValueError(f"unknown policy {name!r}; known: {POLICIES + EXTRA_POLICIES}")
 
 
 # --------------------------------------------------------------------------- the runner

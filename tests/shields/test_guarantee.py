@@ -1,6 +1,7 @@
 """The shield's guarantee on the scenario battery (issue 13; docs/SHIELD.md).
 
-Behind ``CBFShield``, for every policy (PaperController, RandomPolicy, AdversarialPolicy)
+Behind ``CBFShield``, for every policy (PaperController, RandomPolicy, AdversarialPolicy;
+an exploring residual agent on part of the battery)
 and every human of ``shield_scenarios`` (standing beside, inside and on the path of the
 formation, walking up to it as it starts, crossing between the robots, stepping towards
 them as they crawl past, chasing and charging the load, waiting at a station):
@@ -33,6 +34,7 @@ FAST = [
     ("beside", "paper"), ("walks_up", "random"), ("inside", "adversarial"),
     ("steps_in", "paper"), ("charges_load_cell", "paper"), ("chases", "adversarial"),
     ("crosses", "random"), ("stands_on_path", "adversarial"),
+    ("walks_up", "residual"), ("crosses", "residual"),
 ]
 SLOW_SEEDS = (1, 2, 3)
 #: Scenarios re-run against the paper's F-bar_min = 33 (contact level in this cell:
@@ -97,7 +99,7 @@ def test_the_guarantee_holds(runs, scenario, policy, seed):
 #: inside or beside the formation, or walks into its path as it moves.
 CONTROLS = [("beside", "paper"), ("walks_up", "paper"), ("inside", "random"),
             ("steps_in", "paper"), ("charges_load_cell", "paper"), ("crosses", "paper"),
-            ("stands_on_path", "paper")]
+            ("stands_on_path", "paper"), ("crosses", "residual")]
 
 
 @pytest.mark.parametrize(("scenario", "policy"), CONTROLS, ids=[f"{s}-{p}" for s, p in CONTROLS])

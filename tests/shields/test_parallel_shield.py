@@ -8,7 +8,9 @@
 4. The robots' own motion never causes a violation with the shield, for the
    scripted human (the robots pass it at BS1, t ~ 9-15 s) and for a human agent charging
    the load centroid at 1.6 m/s; without the shield the same runs have
-   robot-caused violations (the control runs).
+   robot-caused violations (the control runs); a human agent that wanders among the
+   robots at up to 1.6 m/s (a learned human exploring) meets no avoidable violation
+   and no moving robot, at the cell's F-bar_min.
 
 Runs keep going through a contact (``terminate_on_contact=False``): with the
 default termination the charging human's first contact (t ~ 5.4 s) would end
@@ -17,6 +19,8 @@ the episode before the field drops below F_min.
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -24,7 +28,7 @@ from gymnasium.utils.env_checker import data_equivalence
 from pettingzoo.test import parallel_api_test
 
 import hri_envs  # noqa: F401  (registers the Gymnasium env)
-from agents.policies import PaperController
+from agents.policies import PaperController, RandomPolicy
 from hri_envs import cooperative_transport_v0 as ct
 from hri_envs.core import CELL_FIELD_MIN, PAPER_FIELD_MIN
 from shields import CBFShield, IncompatibleEnvError, ParallelCBFShield
@@ -201,6 +205,51 @@ def test_without_the_shield_the_robots_cause_violations(runs, human):
     control = runs(human, False)
     assert control["cycles"] == ENCOUNTER_CYCLES
     assert control["robot_caused"] > 0, control
+
+
+def wander(human_obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A learned human while it explores: towards the load centroid within +-90 degrees,
+    at a random speed up to 1.6 m/s, a new draw every cycle, never stopping."""
+    to_load = np.asarray(human_obs[4:6], dtype=float)
+    heading = math.atan2(to_load[1], to_load[0]) + rng.uniform(-0.5 * math.pi, 0.5 * math.pi)
+    speed = rng.uniform(0.0, CHARGE_SPEED)
+    return np.array([speed * math.cos(heading), speed * math.sin(heading)], np.float32)
+
+
+def run_wandering(robots: str, shielded: bool, seed: int, cycles: int = 120) -> dict:
+    """Robots (paper or random policy) and a wandering human agent at the cell's F-bar_min."""
+    env = ct.parallel_env(human="agent", max_cycles=cycles, terminate_on_contact=False)
+    if shielded:
+        env = ParallelCBFShield(env)
+    policy = PaperController() if robots == "paper" else RandomPolicy(seed)
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    keys = ("violation_ticks", "robot_caused_violation_ticks", "unavoidable_violation_ticks",
+            "contact_ticks", "moving_contact_ticks")
+    totals = dict.fromkeys(keys, 0)
+    while env.agents:
+        actions = env.unwrapped.split_team_action(policy.predict(obs["scaler_0"])[0])
+        actions["human_0"] = wander(obs["human_0"], rng)
+        obs, _, _, _, infos = env.step(actions)
+        for k in keys:
+            totals[k] += infos["scaler_0"][k]
+    env.close()
+    return totals
+
+
+@pytest.mark.parametrize(("robots", "seed"), [("paper", 1), ("random", 2)])
+def test_a_wandering_human_agent_meets_no_avoidable_violation(robots, seed):
+    """The learned human while it explores, against the cell's F-bar_min = 68: whatever the
+    robots' policy, no robot-caused violation that is not unavoidable and no contact with
+    moving robots; the control run without the shield has robot-caused violations."""
+    shielded = run_wandering(robots, True, seed)
+    assert shielded["violation_ticks"] > 0, shielded            # the human does get close
+    assert shielded["robot_caused_violation_ticks"] == \
+        shielded["unavoidable_violation_ticks"], shielded
+    assert shielded["moving_contact_ticks"] == 0, shielded
+    control = run_wandering(robots, False, seed)
+    assert control["robot_caused_violation_ticks"] > control["unavoidable_violation_ticks"], \
+        control
 
 
 def test_a_human_running_on_inside_the_formation(runs):
