@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -140,6 +141,8 @@ class TickRecord:
     protective_stop: bool = False
     unavoidable_violation: bool = False
     unavoidable_carry: bool = False
+    #: the tick's speed-and-separation sample (hri_envs.ssm_metric), set by the views
+    ssm: Any = None
 
 
 class TransportCore:
