@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import math
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from hri_envs.checks import check_weights
 from hri_envs.core import TickRecord, TransportCore
+from hri_envs.ssm_metric import SSMSample, measure, ssm_info
 
 N_ACTION = 25
 OBS_DIM = 119
@@ -86,6 +87,7 @@ def run_policy_step(
     records: list[TickRecord] = []
     for _ in range(core.rates.control_per_policy):
         rec = core.tick(c_ddot, delta_u)
+        rec = replace(rec, ssm=measure(core))  # the tick's SSM sample (hri_envs.ssm_metric)
         records.append(rec)
         if (rec.contact and terminate_on_contact) or core.task_complete:
             break
@@ -215,6 +217,17 @@ def step_info(
         "tracking_error_rot": float(last.tracking_error_rot),
         "control_ticks": len(records) if reward_terms else 0,
     }
+    info.update(ssm_info(_ssm_samples(core, records)))
     for name, value in reward_terms.items():
         info[f"reward_{name}"] = value
     return info
+
+
+def _ssm_samples(core: TransportCore, records: list[TickRecord]) -> list[SSMSample]:
+    """Each record's SSM sample; a record without one (a reset's) must be the present
+    state's, measured now."""
+    samples = [r.ssm for r in records[:-1]]
+    if any(s is None for s in samples):
+        raise ValueError("step_info: every tick but the last needs its SSM sample")
+    last = records[-1].ssm
+    return [*samples, last if last is not None else measure(core)]

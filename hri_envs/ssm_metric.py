@@ -1,0 +1,72 @@
+"""Speed-and-separation monitoring (ISO/TS 15066 5.5.4) as a metric of every control tick.
+
+Each tick's protective separation distance S_p (``shields.ssm.protective_separation``:
+the human's approach over the robots' reaction and stopping time, their travel while
+reacting, their stopping distance under the protective brake at their present speed,
+the intrusion distance and both position uncertainties; constants in
+``shields.ssm_params.SSMParams``) is compared with the true human-robot distance:
+``ssm_margin = min_distance - S_p``. A tick with ``min_distance < S_p`` is an SSM
+violation, counted per tick like the F-bar violations (``ssm_violation_ticks``). The
+stopping time comes from ``shields.brake.protective_brake`` on the env's own M(q),
+h(q, qdot) and qdot, the brake the CBF shield's protective stop applies, so every arm
+is judged against the same robot.
+
+The metric uses the default SSMParams (v_h = 1.6 m/s, unmonitored) unless the core
+carries another in ``core.ssm_params``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from shields.brake import protective_brake
+from shields.ssm import Separation, protective_separation
+from shields.ssm_params import SSMParams
+
+#: A tick violates SSM when min_distance < S_p (1 - SSM_VIOLATION_RTOL).
+SSM_VIOLATION_RTOL = 1e-6
+DEFAULT_SSM_PARAMS = SSMParams()
+
+
+@dataclass(frozen=True)
+class SSMSample:
+    """One tick's SSM measure.
+
+    Attributes:
+        separation: S_p and its terms.
+        margin: min_distance - S_p, m (inf without a human).
+        violation: min_distance < S_p (relative tolerance SSM_VIOLATION_RTOL).
+    """
+
+    separation: Separation
+    margin: float
+    violation: bool
+
+
+def ssm_params(core) -> SSMParams:
+    """The SSMParams the metric of ``core`` uses."""
+    return getattr(core, "ssm_params", None) or DEFAULT_SSM_PARAMS
+
+
+def measure(core) -> SSMSample:
+    """The SSM sample of ``core``'s present state (the end of its last tick)."""
+    p = ssm_params(core)
+    state = core.shield_state()
+    sep = protective_separation(state, p, brake=protective_brake(state, p.torque_margin))
+    distance = float(core.min_distance)
+    margin = distance - sep.total if math.isfinite(distance) else math.inf
+    violation = bool(distance < sep.total * (1.0 - SSM_VIOLATION_RTOL))
+    return SSMSample(separation=sep, margin=margin, violation=violation)
+
+
+def ssm_info(samples: list[SSMSample]) -> dict:
+    """The SSM keys of one step's ``info`` from its ticks' samples."""
+    last = samples[-1]
+    return {
+        "ssm_separation": float(last.separation.total),
+        "ssm_margin": float(min(s.margin for s in samples)),
+        "ssm_violation": bool(any(s.violation for s in samples)),
+        "ssm_violation_ticks": int(sum(s.violation for s in samples)),
+        "ssm_terms": last.separation.to_info(),
+    }
