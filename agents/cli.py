@@ -51,6 +51,20 @@ def seed_int(text: str) -> int:
     return value
 
 
+SHIELD_NAMES = ("cbf", "ssm", "none")
+
+
+def shield_list(text: str) -> tuple[str, ...]:
+    """``--shield cbf,ssm,none``: a comma-separated list of shield names, each once."""
+    names = tuple(n.strip() for n in text.split(","))
+    bad = [n for n in names if n not in SHIELD_NAMES]
+    if bad or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(
+            f"expected a comma-separated list of {', '.join(SHIELD_NAMES)}, each once, "
+            f"got {text!r}")
+    return names
+
+
 def positive_seconds(text: str) -> float:
     value = _number(text, float, "seconds")
     if not value > 0 or value == float("inf"):
@@ -97,7 +111,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from agents.reproduce import ReproduceConfig, reproduce, summary_table
 
     config = ReproduceConfig(
-        out=out, duration_s=args.duration, seed=args.seed, progress=not args.no_progress
+        out=out, duration_s=args.duration, seed=args.seed, progress=not args.no_progress,
+        shields=args.shield,
     )
     result = reproduce(config)
     span = f"first {args.duration:g} s" if args.duration else "until the task completes"
@@ -123,7 +138,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     config = CompareConfig(
         policy=resolve_policy(args.policy), episodes=args.episodes, seed=args.seed, out=out,
         duration_s=args.duration, terminate_on_contact=args.terminate_on_contact,
-        progress=not args.no_progress,
+        progress=not args.no_progress, shields=args.shield,
     )
     result = compare(config)
     print(
@@ -253,8 +268,14 @@ def build_parser() -> argparse.ArgumentParser:
         "reproduce", parents=common("the env's reset seed"),
         help="the paper's Sec. VI scenario and Figs. 2-4",
         description="Run the paper's scenario with PaperController at 100 Hz, shielded and "
-        "unshielded; write per-tick CSVs, Figs. 2-4 and summary.json to --out.",
+        "unshielded, and behind the SSM baseline shield; write per-tick CSVs, Figs. 2-4, "
+        "fig5_ssm.png and summary.json to --out.",
     )
+    rep.add_argument("--shield", type=shield_list, default=("cbf", "ssm", "none"),
+                     metavar="LIST",
+                     help="the runs: cbf (the CBF shield) and none are needed for Figs. 2-4, "
+                     "ssm (speed-and-separation monitoring) is optional "
+                     "(default: cbf,ssm,none)")
     rep.add_argument("--duration", type=positive_seconds, metavar="SECONDS",
                      help="stop after this many simulated seconds (default: until the task "
                      "completes: the plan's 63 s, longer where the shield slows it, ~71 s)")
@@ -282,6 +303,10 @@ def build_parser() -> argparse.ArgumentParser:
                       "extra)")
     cmp_.add_argument("--terminate-on-contact", action="store_true",
                       help="end an episode when the human touches a robot")
+    cmp_.add_argument("--shield", type=shield_list, default=("cbf", "none"), metavar="LIST",
+                      help="the arms, comma-separated: cbf (the CBF shield, 'shielded'), ssm "
+                      "(speed-and-separation monitoring, ISO/TS 15066), none ('unshielded') "
+                      "(default: cbf,none)")
     cmp_.set_defaults(handler=cmd_compare)
 
     ren = sub.add_parser(

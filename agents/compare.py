@@ -1,7 +1,10 @@
-"""Paired shielded-vs-unshielded episodes of one policy, with bootstrap confidence intervals.
+"""Paired episodes of one policy behind each shield, with bootstrap confidence intervals.
 
+The arms are "shielded" (the CBF shield), "unshielded" and, on request, "ssm"
+(speed-and-separation monitoring, ``shields.SSMShield``): ``--shield cbf,ssm,none``.
+Tables keep the order shielded, unshielded, ssm whatever the order asked.
 Episode k of each arm resets with seed ``S + k``: the scripted human gets the
-same jitter (``HUMAN_JITTER``) in both arms, and a random policy the same seed,
+same jitter (``HUMAN_JITTER``) in every arm, and a random policy the same seed,
 so the arms differ only by the shield. ``terminate_on_contact`` is off by
 default so that both arms run the same scenario (the default human path
 touches the robots even when they stand still; contact shows in min_distance).
@@ -17,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.errors import InputError
 from agents.output import write_csv, write_json
 from agents.policy_loading import PolicySpec
 from agents.progress import Progress
@@ -35,7 +39,20 @@ POLICY_HZ = 10.0  # the env's default policy rate
 EPISODE_TIME_CAP_S = 150.0  # the env's default truncation
 BOOTSTRAP_RESAMPLES = 2000
 CONFIDENCE = 0.95
-ARMS: tuple[str, ...] = ("shielded", "unshielded")  # the order of every table
+ARMS: tuple[str, ...] = ("shielded", "unshielded")  # the default arms, in table order
+#: ``--shield`` name -> arm, in table order (today's two first).
+SHIELD_ARMS: dict[str, str] = {"cbf": "shielded", "none": "unshielded", "ssm": "ssm"}
+DEFAULT_SHIELDS: tuple[str, ...] = ("cbf", "none")
+
+
+def arms_of(shields: Sequence[str]) -> tuple[str, ...]:
+    """The arms of ``--shield`` names, in table order; ValueError naming a bad one."""
+    names = [str(s).strip() for s in shields]
+    unknown = [s for s in names if s not in SHIELD_ARMS]
+    if unknown or not names:
+        raise InputError(f"--shield takes a comma-separated list of {sorted(SHIELD_ARMS)}, "
+                         f"got {','.join(names)!r}")
+    return tuple(arm for name, arm in SHIELD_ARMS.items() if name in names)
 
 # (column, label) of each per-episode metric, in table order.
 METRICS: tuple[tuple[str, str], ...] = (
@@ -48,6 +65,8 @@ METRICS: tuple[tuple[str, str], ...] = (
     ("moving_contact_ticks", "contact ticks with moving robots"),
     ("min_field_margin", "min F-bar - F-bar_min"),
     ("min_distance_m", "min human-robot distance (m)"),
+    ("ssm_violation_ticks", "SSM violation ticks (distance < S_p)"),
+    ("min_ssm_margin", "min distance - S_p (m)"),
     ("time_c_dot_below_1_s", "time with c_dot < 1 (s)"),
     ("relaxed_ticks", "shield relaxed ticks (QP infeasible: stop)"),
     ("stopped_ticks", "shield stopped ticks (stop holds)"),
@@ -72,6 +91,7 @@ class CompareConfig:
         duration_s: truncate each episode after this many simulated seconds (None: 150 s).
         terminate_on_contact: end an episode when the human touches a robot.
         progress: draw a progress bar.
+        shields: the ``--shield`` names of the arms ("cbf", "none", "ssm").
     """
 
     policy: PolicySpec
@@ -81,10 +101,22 @@ class CompareConfig:
     duration_s: float | None = None
     terminate_on_contact: bool = False
     progress: bool = True
+    shields: tuple[str, ...] = DEFAULT_SHIELDS
 
-    def env_config(self, shielded: bool) -> EnvConfig:
+    def __post_init__(self) -> None:
+        arms_of(self.shields)
+
+    @property
+    def arms(self) -> tuple[str, ...]:
+        return arms_of(self.shields)
+
+    def env_config(self, shielded: bool | str) -> EnvConfig:
+        """The env of an arm ("shielded", "unshielded", "ssm"; or True / False)."""
+        arm = shielded if isinstance(shielded, str) else (
+            "shielded" if shielded else "unshielded")
         return EnvConfig(
-            shielded=shielded,
+            shielded=arm != "unshielded",
+            shield="ssm" if arm == "ssm" else "cbf",
             policy_hz=POLICY_HZ,
             human_jitter=HUMAN_JITTER,
             terminate_on_contact=self.terminate_on_contact,
@@ -111,6 +143,7 @@ class EpisodeRecord:
             "unavoidable_violation_ticks": m.unavoidable_violation_ticks,
             "contact_ticks": m.contact_ticks, "moving_contact_ticks": m.moving_contact_ticks,
             "min_field_margin": m.min_field_margin, "min_distance_m": m.min_distance_m,
+            "ssm_violation_ticks": m.ssm_violation_ticks, "min_ssm_margin": m.min_ssm_margin,
             "time_c_dot_below_1_s": m.time_c_dot_below_1_s,
             "relaxed_ticks": m.relaxed_ticks, "stopped_ticks": m.stopped_ticks,
             "fallback_ticks": m.fallback_ticks,
@@ -171,28 +204,41 @@ class Comparison:
         rows = [r.row(self.config.policy.label) for r in self.records if r.arm == arm]
         return np.array([row[key] for row in sorted(rows, key=lambda r: r["episode"])], float)
 
+    @property
+    def pairs(self) -> tuple[tuple[str, str], ...]:
+        """The paired differences reported: (a, b) for a - b, of the arms run."""
+        arms = self.config.arms
+        wanted = (("shielded", "unshielded"), ("ssm", "shielded"), ("ssm", "unshielded"))
+        pairs = tuple((a, b) for a, b in wanted if a in arms and b in arms)
+        return pairs[:2]   # ssm - unshielded only when the CBF arm is not run
+
     def compute_statistics(self) -> None:
         rng = np.random.default_rng(self.config.seed)
         self.intervals = {
             arm: {key: bootstrap_mean(self.values(arm, key), rng) for key, _ in METRICS}
-            for arm in ARMS
+            for arm in self.config.arms
         }
-        self.differences = {
-            key: paired_difference(
-                self.values("shielded", key), self.values("unshielded", key), rng
-            )
-            for key, _ in METRICS
-        }
+        self.differences = {}
+        for a, b in self.pairs:
+            for key, _ in METRICS:
+                diff = paired_difference(self.values(a, key), self.values(b, key), rng)
+                # today's key for shielded - unshielded; "a - b|key" for the others
+                self.differences[key if (a, b) == ARMS else f"{a} - {b}|{key}"] = diff
+
+    def difference(self, a: str, b: str, key: str) -> Interval:
+        return self.differences[key if (a, b) == ARMS else f"{a} - {b}|{key}"]
 
     def table(self) -> str:
-        headers = ["metric (mean [95% CI])", *ARMS, "shielded - unshielded"]
+        arms = self.config.arms
+        headers = ["metric (mean [95% CI])", *arms, *(f"{a} - {b}" for a, b in self.pairs)]
         rows = []
         for key, label in METRICS:
-            cells = [self.intervals[arm][key] for arm in ARMS]
+            cells = [self.intervals[arm][key] for arm in arms]
             if key == "completion_time_s":
                 n = self.config.episodes
-                label += f" (done {cells[0].n}/{n}, {cells[1].n}/{n})"
-            rows.append([label, *(c.text() for c in cells), self.differences[key].text()])
+                label += " (done " + ", ".join(f"{c.n}/{n}" for c in cells) + ")"
+            diffs = [self.difference(a, b, key).text() for a, b in self.pairs]
+            rows.append([label, *(c.text() for c in cells), *diffs])
         return format_table(headers, rows)
 
     def summary(self) -> dict[str, Any]:
@@ -204,11 +250,16 @@ class Comparison:
                 "human_jitter": list(HUMAN_JITTER),
                 "terminate_on_contact": cfg.terminate_on_contact,
                 "bootstrap_resamples": BOOTSTRAP_RESAMPLES, "confidence": CONFIDENCE,
+                "shields": list(cfg.shields),
             },
             **{
-                arm: {key: vars(iv) for key, iv in self.intervals[arm].items()} for arm in ARMS
+                arm: {key: vars(iv) for key, iv in self.intervals[arm].items()}
+                for arm in cfg.arms
             },
-            "shielded_minus_unshielded": {k: vars(iv) for k, iv in self.differences.items()},
+            **{
+                f"{a}_minus_{b}": {key: vars(self.difference(a, b, key)) for key, _ in METRICS}
+                for a, b in self.pairs
+            },
         }
 
 
@@ -228,14 +279,15 @@ def compare(config: CompareConfig) -> Comparison:
     from agents import plots
 
     result = Comparison(config)
-    envs = {arm: make_env(config.env_config(arm == "shielded")) for arm in ARMS}
+    arms = config.arms
+    envs = {arm: make_env(config.env_config(arm)) for arm in arms}
     try:
-        # whole paired episodes (both arms); the running one is noted after the count
+        # whole paired episodes (every arm); the running one is noted after the count
         with Progress(config.episodes, "paired episodes", enabled=config.progress,
                       unit="ep", decimals=0) as bar:
             for k in range(config.episodes):
                 seed = config.seed + k
-                for arm in ARMS:
+                for arm in arms:
                     metrics = run_episode(envs[arm], config.policy, seed, bar,
                                           f"seed {seed} {arm}")
                     result.records.append(EpisodeRecord(k, seed, arm, metrics))
@@ -252,16 +304,13 @@ def compare(config: CompareConfig) -> Comparison:
     )
     interval_tuples = {
         arm: {k: (iv.mean, iv.low, iv.high) for k, iv in result.intervals[arm].items()}
-        for arm in ARMS
+        for arm in arms
     }
+    values = {arm: {k: result.values(arm, k) for k, _ in METRICS} for arm in arms}
     result.files = {
         "episodes.csv": write_csv(out / "episodes.csv", rows, EPISODE_COLUMNS),
         "summary.json": write_json(out / "summary.json", result.summary()),
-        "compare.png": plots.plot_comparison(
-            METRICS,
-            {k: result.values("unshielded", k) for k, _ in METRICS},
-            {k: result.values("shielded", k) for k, _ in METRICS},
-            interval_tuples, title, out / "compare.png",
-        ),
+        "compare.png": plots.plot_arms(METRICS, values, interval_tuples, title,
+                                       out / "compare.png"),
     }
     return result

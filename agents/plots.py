@@ -26,6 +26,9 @@ WIDTH_IN = 8.0
 FONT_SIZE = 10
 SHIELDED_COLOR = "tab:blue"
 UNSHIELDED_COLOR = "tab:orange"
+SSM_COLOR = "tab:green"
+#: Each arm's colour, in the order the comparison plot draws them.
+ARM_COLORS = {"unshielded": UNSHIELDED_COLOR, "shielded": SHIELDED_COLOR, "ssm": SSM_COLOR}
 LIMIT_COLOR = "black"
 NOMINAL_COLOR = "tab:gray"
 VIOLATION_COLOR = "tab:red"
@@ -241,6 +244,18 @@ def plot_comparison(
     title: str,
     path: Path,
 ) -> Path:
+    """:func:`plot_arms` of the two arms "unshielded" and "shielded"."""
+    return plot_arms(metrics, {"unshielded": unshielded, "shielded": shielded}, intervals,
+                     title, path)
+
+
+def plot_arms(
+    metrics: Sequence[tuple[str, str]],
+    values: dict[str, dict[str, np.ndarray]],
+    intervals: dict[str, dict[str, tuple[float, float, float]]],
+    title: str,
+    path: Path,
+) -> Path:
     """Paired episodes per metric: bars of the means with 95 % CIs, one line per episode.
 
     A mean covers the finite values only (e.g. the episodes that completed the task):
@@ -248,14 +263,18 @@ def plot_comparison(
 
     Args:
         metrics: (key, axis label) of each panel.
-        unshielded, shielded: key -> per-episode values, paired by index.
-        intervals: arm ("unshielded"/"shielded") -> key -> (mean, low, high).
+        values: arm -> key -> per-episode values, paired by index; drawn in the order
+            unshielded, shielded, ssm (then any other arm).
+        intervals: arm -> key -> (mean, low, high).
     """
     n = len(metrics)
     cols = 3
     rows = int(np.ceil(n / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(WIDTH_IN * 1.25, 3.0 * rows), squeeze=False)
-    arms = (("unshielded", UNSHIELDED_COLOR), ("shielded", SHIELDED_COLOR))
+    rank = {name: i for i, name in enumerate(ARM_COLORS)}
+    names = sorted(values, key=lambda a: rank.get(a, len(rank)))
+    arms = [(arm, ARM_COLORS.get(arm, "tab:gray")) for arm in names]
+    xs = np.arange(len(arms))
     for ax, (key, label) in zip(axes.flat, metrics):
         for x, (arm, color) in enumerate(arms):
             mean, lo, hi = intervals[arm][key]
@@ -263,22 +282,59 @@ def plot_comparison(
                 err = [[mean - lo], [hi - mean]]
                 ax.bar(x, mean, color=color, alpha=0.35, width=0.6)
                 ax.errorbar(x, mean, yerr=err, color=color, capsize=6, lw=1.6)
-        a, b = unshielded[key], shielded[key]
-        for ya, yb in zip(a, b):
-            ax.plot([0, 1], [ya, yb], color="0.4", lw=0.8, marker="o", ms=3, alpha=0.7)
-        if not (np.isfinite(a).any() or np.isfinite(b).any()):
+        series = [np.asarray(values[arm][key], dtype=float) for arm in names]
+        for ys in zip(*series):
+            ax.plot(xs, ys, color="0.4", lw=0.8, marker="o", ms=3, alpha=0.7)
+        if not any(np.isfinite(v).any() for v in series):
             ax.text(0.5, 0.5, "n/a", transform=ax.transAxes, ha="center", va="center",
                     color="0.5")
             ax.set_yticks([])
-        names = ["unshielded", "shielded"]
-        if not (np.isfinite(a).all() and np.isfinite(b).all()):
-            names = [f"{name}\nn = {int(np.isfinite(v).sum())} of {len(v)}"
-                     for name, v in zip(names, (a, b), strict=True)]
-        ax.set_xticks([0, 1], names)
-        ax.set_xlim(-0.6, 1.6)
+        labels = list(names)
+        if not all(np.isfinite(v).all() for v in series):
+            labels = [f"{name}\nn = {int(np.isfinite(v).sum())} of {len(v)}"
+                      for name, v in zip(names, series, strict=True)]
+        ax.set_xticks(xs, labels)
+        ax.set_xlim(-0.6, len(arms) - 0.4)
         ax.set_title(label)
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
     fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_ssm(runs: Sequence[TickTable], path: Path) -> Path:
+    """F-bar - F-bar_min and ssm_margin = min_distance - S_p over time, one line per run.
+
+    Top: the field's margin (below 0: an F-bar violation); bottom: the SSM margin of
+    ISO/TS 15066 (below 0: min_distance < S_p, an SSM violation). Each run in its arm's
+    colour; the shaded stretches are below zero.
+    """
+    fig, axes = plt.subplots(2, 1, figsize=(WIDTH_IN, 6.4), sharex=True)
+    panels = (
+        (axes[0], lambda r: r.column("safety_field") - r.column("safety_field_min"),
+         "$\\bar F - \\bar F_{min}$"),
+        (axes[1], lambda r: r.column("ssm_margin"), "min distance $- S_p$ (m)"),
+    )
+    for ax, get, ylabel in panels:
+        lows = []
+        for run in runs:
+            t, y = run.column("t"), get(run)
+            color = ARM_COLORS.get(run.name, "tab:gray")
+            ax.plot(t, y, color=color, lw=1.3, label=run.name)
+            ax.fill_between(t, y, 0.0, where=y < 0.0, color=color, alpha=0.18, lw=0)
+            finite = y[np.isfinite(y)]
+            if finite.size:
+                lows.append(float(finite.min()))
+        ax.axhline(0.0, color=LIMIT_COLOR, lw=1.0)
+        ax.set_ylabel(ylabel)
+        if lows:
+            top = max(float(np.nanpercentile(get(r)[np.isfinite(get(r))], 95))
+                      for r in runs if np.isfinite(get(r)).any())
+            ax.set_ylim(min(lows) * 1.1 - 0.05 * abs(top), top)
+    axes[0].set_title("Safety field margin and ISO/TS 15066 SSM margin, by shield "
+                      "(shaded: violated)")
+    axes[0].legend(loc="upper right", ncols=len(runs))
+    axes[1].set_xlabel("t (s)")
     fig.tight_layout()
     return _save(fig, path)

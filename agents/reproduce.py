@@ -1,4 +1,5 @@
-"""The paper's Sec. VI scenario (Figs. 2-4), shielded and unshielded.
+"""The paper's Sec. VI scenario (Figs. 2-4), shielded and unshielded, and behind the SSM
+baseline shield (speed-and-separation monitoring, ``shields.SSMShield``).
 
 The env runs with its defaults (scripted human on the paper's schedule,
 F-bar_min = 33) and PaperController at policy_hz = control_hz = 100 Hz, so one
@@ -29,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.errors import InputError
 from agents.output import write_csv, write_json
 from agents.policies import PaperController
 from agents.progress import Progress, expected_end_s
@@ -60,7 +62,10 @@ ACCEL_TOL_FRACTION = 5e-3
 AT_BOUND_FRACTION = 0.95
 # F-bar "sits at" F-bar_min while F-bar - F-bar_min < this fraction of F-bar_min.
 AT_FIELD_MIN_FRACTION = 0.05
-RUN_NAMES: tuple[str, ...] = ("shielded", "unshielded")
+RUN_NAMES: tuple[str, ...] = ("shielded", "unshielded", "ssm")
+#: ``--shield`` names -> run names (agents.compare's arms); cbf and none are required.
+SHIELD_RUNS: dict[str, str] = {"cbf": "shielded", "none": "unshielded", "ssm": "ssm"}
+DEFAULT_SHIELDS: tuple[str, ...] = ("cbf", "ssm", "none")
 SECONDS_PER_MS = 1e-3
 P99 = 99.0
 
@@ -70,6 +75,7 @@ TICK_COLUMNS: tuple[str, ...] = (
     "moving_contact", "task_progress", "tracking_error_pos",
     "torque_saturations", "shield_status", "shield_slack", "shield_correction",
     "shield_filter_time_s", "shield_active", "shield_reason",
+    "ssm_separation", "ssm_margin", "ssm_violation",
 )
 
 
@@ -149,16 +155,34 @@ class ReproduceConfig:
             None runs until the task completes.
         seed: the env's reset seed.
         progress: draw progress bars.
+        shields: the runs by ``--shield`` name: "cbf" and "none" (the paper's figures)
+            and, by default, "ssm".
     """
 
     out: Path
     duration_s: float | None = None
     seed: int = 0
     progress: bool = True
+    shields: tuple[str, ...] = DEFAULT_SHIELDS
 
-    def env_config(self, shielded: bool) -> EnvConfig:
+    def __post_init__(self) -> None:
+        names = set(self.shields)
+        if not names <= set(SHIELD_RUNS) or not {"cbf", "none"} <= names:
+            raise InputError(
+                f"reproduce runs cbf and none (the paper's figures) and optionally ssm; "
+                f"got --shield {','.join(self.shields)!r}")
+
+    @property
+    def runs(self) -> tuple[str, ...]:
+        """The run names, in table order (shielded, unshielded, ssm)."""
+        return tuple(SHIELD_RUNS[n] for n in SHIELD_RUNS if n in self.shields)
+
+    def env_config(self, shielded: bool | str) -> EnvConfig:
+        """The env of a run ("shielded", "unshielded", "ssm"; or True / False)."""
+        name = shielded if isinstance(shielded, str) else RUN_NAMES[0 if shielded else 1]
         return EnvConfig(
-            shielded=shielded,
+            shielded=name != "unshielded",
+            shield="ssm" if name == "ssm" else "cbf",
             policy_hz=CONTROL_HZ,
             terminate_on_contact=False,
             max_episode_time=self.duration_s or SCENARIO_TIME_CAP_S,
@@ -209,6 +233,8 @@ class RunResult:
             "contact_ticks": m.contact_ticks,
             "moving_contact_ticks": m.moving_contact_ticks,
             "min_distance_m": m.min_distance_m,
+            "ssm_violation_ticks": m.ssm_violation_ticks,
+            "min_ssm_margin": m.min_ssm_margin,
             "time_c_dot_below_1_s": m.time_c_dot_below_1_s,
             "slowdown_windows_s": self.slowdown_windows(),
             "time_at_field_min_s": float(self.at_field_min().sum() * dt),
@@ -257,6 +283,9 @@ def tick_row(step: Step) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.nda
         "shield_filter_time_s": math.nan if shield is None else shield["filter_time_s"],
         "shield_active": "" if shield is None else ";".join(shield["active"]),
         "shield_reason": "" if shield is None else (shield["reason"] or ""),
+        "ssm_separation": info["ssm_separation"],
+        "ssm_margin": info["ssm_margin"],
+        "ssm_violation": int(info["ssm_violation_ticks"] > 0),
     }
     for r in range(qdd.shape[0]):
         for j, joint in enumerate(BASE_JOINTS):
@@ -267,11 +296,18 @@ def tick_row(step: Step) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.nda
 
 
 def run_scenario(
-    config: ReproduceConfig, shielded: bool, *, on_step: Callable[[Step], None] | None = None
+    config: ReproduceConfig, shielded: bool | str, *,
+    on_step: Callable[[Step], None] | None = None,
 ) -> RunResult:
-    """Run the scenario once and collect one row per control tick."""
-    name = RUN_NAMES[0] if shielded else RUN_NAMES[1]
-    env = make_env(config.env_config(shielded))
+    """Run the scenario once and collect one row per control tick.
+
+    ``shielded``: a run name ("shielded", "unshielded", "ssm") or True / False.
+    """
+    name = shielded if isinstance(shielded, str) else RUN_NAMES[0 if shielded else 1]
+    if name not in RUN_NAMES:
+        raise InputError(f"run must be one of {RUN_NAMES}, got {name!r}")
+    shielded = name != "unshielded"
+    env = make_env(config.env_config(name))
     start = time.perf_counter()
     try:
         meter = EpisodeMeter(dt=control_period(env))
@@ -314,20 +350,23 @@ def run_scenario(
 
 @dataclass(frozen=True)
 class Reproduction:
-    """Both runs and the files written."""
+    """The runs and the files written (ssm None when it was not run)."""
 
     shielded: RunResult
     unshielded: RunResult
     files: dict[str, Path]
+    ssm: RunResult | None = None
 
     @property
-    def runs(self) -> tuple[RunResult, RunResult]:
-        return self.shielded, self.unshielded
+    def runs(self) -> tuple[RunResult, ...]:
+        """The runs, in table order."""
+        return tuple(r for r in (self.shielded, self.unshielded, self.ssm) if r is not None)
 
 
 def summary_dict(config: ReproduceConfig, runs: tuple[RunResult, ...]) -> dict[str, Any]:
     """The content of summary.json."""
-    settings: dict[str, Any] = {"duration_s": config.duration_s, "seed": config.seed}
+    settings: dict[str, Any] = {"duration_s": config.duration_s, "seed": config.seed,
+                                "shields": list(config.shields)}
     settings.update(
         policy="paper", policy_hz=CONTROL_HZ, control_hz=CONTROL_HZ,
         human="scripted", terminate_on_contact=False,
@@ -372,6 +411,8 @@ def summary_table(runs: tuple[RunResult, ...]) -> str:
         ("contact ticks (with moving robots)",
          lambda r: f"{r.metrics.contact_ticks} ({r.metrics.moving_contact_ticks})"),
         ("min human-robot distance (m)", lambda r: fmt(r.metrics.min_distance_m, 3)),
+        ("SSM violation ticks (distance < S_p)", lambda r: fmt(r.metrics.ssm_violation_ticks)),
+        ("min distance - S_p (m)", lambda r: fmt(r.metrics.min_ssm_margin, 3)),
         ("time with c_dot < 1 (s)", lambda r: fmt(r.metrics.time_c_dot_below_1_s, 2)),
         ("  windows (s)", lambda r: _windows_text(r.slowdown_windows())),
         (f"F-bar <= (1 + {AT_FIELD_MIN_FRACTION:g}) F-bar_min (s)",
@@ -390,16 +431,16 @@ def summary_table(runs: tuple[RunResult, ...]) -> str:
 
 
 def reproduce(config: ReproduceConfig) -> Reproduction:
-    """Run both scenarios, write the CSVs, the figures and summary.json."""
+    """Run the scenario per shield, write the CSVs, the figures and summary.json."""
     from agents import plots  # matplotlib only when needed
 
-    shielded = run_scenario(config, shielded=True)
-    unshielded = run_scenario(config, shielded=False)
+    results = {name: run_scenario(config, name) for name in config.runs}
+    shielded, unshielded, ssm = (results.get(n) for n in RUN_NAMES)
+    runs = tuple(results.values())
     columns = (*TICK_COLUMNS, *accel_columns(shielded.n_robots))
     out = config.out
     files = {
-        "shielded.csv": write_csv(out / "shielded.csv", shielded.rows, columns),
-        "unshielded.csv": write_csv(out / "unshielded.csv", unshielded.rows, columns),
+        **{f"{r.name}.csv": write_csv(out / f"{r.name}.csv", r.rows, columns) for r in runs},
         "fig2_safety_field.png": plots.plot_safety_field(
             shielded, unshielded, out / "fig2_safety_field.png"
         ),
@@ -407,8 +448,7 @@ def reproduce(config: ReproduceConfig) -> Reproduction:
         "fig4_accelerations.png": plots.plot_accelerations(
             shielded, out / "fig4_accelerations.png"
         ),
-        "summary.json": write_json(
-            out / "summary.json", summary_dict(config, (shielded, unshielded))
-        ),
+        "fig5_ssm.png": plots.plot_ssm(runs, out / "fig5_ssm.png"),
+        "summary.json": write_json(out / "summary.json", summary_dict(config, runs)),
     }
-    return Reproduction(shielded=shielded, unshielded=unshielded, files=files)
+    return Reproduction(shielded=shielded, unshielded=unshielded, ssm=ssm, files=files)

@@ -17,12 +17,15 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
+from agents.errors import InputError
 from agents.windows import C_DOT_SLOW_TOL
 from hri_envs.native_output import quiet_native_output
 from shields.filter import STATUSES
 from shields.state import ShieldState
 
 NO_SHIELD_STATUS = "none"
+#: The shields an EnvConfig can put in front of the env (``shield``).
+SHIELD_KINDS: tuple[str, ...] = ("cbf", "ssm")
 
 
 class Policy(Protocol):
@@ -39,7 +42,9 @@ class EnvConfig:
     """How to build one ``CooperativeTransport-v0`` (defaults: the env's own).
 
     Attributes:
-        shielded: wrap the env in :class:`shields.CBFShield`.
+        shielded: wrap the env in a shield (``shield``).
+        shield: which: "cbf" (:class:`shields.CBFShield`, the default) or "ssm"
+            (:class:`shields.SSMShield`, speed-and-separation monitoring).
         policy_hz: policy rate; 100 Hz makes one step one control tick.
         human_jitter: (time s, position m) jitter of the scripted human per reset.
         terminate_on_contact: end the episode when the human touches a robot.
@@ -55,6 +60,11 @@ class EnvConfig:
     max_episode_time: float = 150.0
     render_mode: str | None = None
     camera: Any = None
+    shield: str = "cbf"
+
+    def __post_init__(self) -> None:
+        if self.shield not in SHIELD_KINDS:
+            raise InputError(f"shield must be one of {SHIELD_KINDS}, got {self.shield!r}")
 
 
 def make_env(config: EnvConfig) -> gym.Env:
@@ -63,7 +73,7 @@ def make_env(config: EnvConfig) -> gym.Env:
     No ``gym.make`` wrappers: the env truncates itself after ``max_episode_time``.
     """
     from hri_envs.transport_env import CooperativeTransportEnv
-    from shields import CBFShield
+    from shields import CBFShield, SSMShield
 
     with quiet_native_output():
         env = CooperativeTransportEnv(
@@ -75,7 +85,9 @@ def make_env(config: EnvConfig) -> gym.Env:
             camera=config.camera,
         )
     # timings: the reproduction reports the shield's time per tick from info["shield"]
-    return CBFShield(env, timings=True) if config.shielded else env
+    if not config.shielded:
+        return env
+    return (SSMShield if config.shield == "ssm" else CBFShield)(env, timings=True)
 
 
 def control_period(env: gym.Env) -> float:
@@ -163,6 +175,9 @@ class EpisodeMetrics:
             them with some joint faster than 0.01 (DESIGN.md 5).
         min_field_margin: min over ticks of F-bar - F-bar_min.
         min_distance_m: min human-robot distance (m).
+        ssm_violation_ticks: control ticks with min_distance < S_p (ISO/TS 15066 speed
+            and separation, hri_envs.ssm_metric).
+        min_ssm_margin: min over ticks of min_distance - S_p (m).
         time_c_dot_below_1_s: time with c_dot < 1 - C_DOT_SLOW_TOL (measured at the end
             of each step, so exact per tick only when one step is one tick).
         torque_saturations: (joint, physics step) pairs whose torque the inner loop clipped.
@@ -184,6 +199,8 @@ class EpisodeMetrics:
     torque_saturations: int
     status_counts: dict[str, int]
     shielded: bool
+    ssm_violation_ticks: int = 0
+    min_ssm_margin: float = math.inf
 
     def _status(self, name: str) -> float:
         return float(self.status_counts.get(name, 0)) if self.shielded else math.nan
@@ -237,6 +254,8 @@ class EpisodeMeter:
     torque_saturations: int = 0
     status_counts: dict[str, int] = field(default_factory=dict)
     shielded: bool = False
+    ssm_violation_ticks: int = 0
+    min_ssm_margin: float = math.inf
 
     def update(self, step: Step) -> None:
         info = step.info
@@ -252,6 +271,8 @@ class EpisodeMeter:
         self.moving_contact_ticks += int(info["moving_contact_ticks"])
         self.min_field_margin = min(self.min_field_margin, float(info["safety_margin_min"]))
         self.min_distance_m = min(self.min_distance_m, float(info["min_distance"]))
+        self.ssm_violation_ticks += int(info["ssm_violation_ticks"])
+        self.min_ssm_margin = min(self.min_ssm_margin, float(info["ssm_margin"]))
         if info["c_dot"] < 1.0 - C_DOT_SLOW_TOL:
             self.time_c_dot_below_1_s += ticks * self.dt
         self.torque_saturations += int(info["torque_saturations"])

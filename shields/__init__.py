@@ -1,4 +1,5 @@
-"""shields: the CBF trajectory-scaling safety shield (no simulator import).
+"""shields: the CBF trajectory-scaling safety shield (no simulator import), and
+speed-and-separation monitoring (ISO/TS 15066) as a baseline shield (shields.ssm).
 
     from shields import CBFShield
     env = CBFShield(gym.make("hri_envs/CooperativeTransport-v0"))
@@ -11,6 +12,8 @@ from shields.errors import IncompatibleEnvError, ShieldConfigError, ShieldError
 from shields.filter import SafetyFilter, ShieldReport
 from shields.parallel import ParallelCBFShield
 from shields.params import CBFParams, ClearanceParams, StopParams
+from shields.ssm import ParallelSSMShield, SSMFilter, SSMShield
+from shields.ssm_params import SSMParams
 from shields.state import ControlCommand, ShieldState
 from shields.wrappers import CBFShield, ShieldTimings
 
@@ -22,6 +25,10 @@ __all__ = [
     "StopParams",
     "IncompatibleEnvError",
     "ParallelCBFShield",
+    "ParallelSSMShield",
+    "SSMFilter",
+    "SSMParams",
+    "SSMShield",
     "SafetyFilter",
     "ShieldConfigError",
     "ShieldError",

@@ -374,8 +374,9 @@ class SSMFilter:
         if allowed == -math.inf:
             danger = (f"separation {distance:.3f} m below S_p at rest {model.s0:.3f} m")
         elif state.c_dot + floor * dt > allowed + 1e-12:
-            danger = (f"cannot slow to c_dot {allowed:.3g} (now {state.c_dot:.3g}) within the "
-                      f"torque rows: separation {distance:.3f} m, S_p {model.at(state.c_dot):.3f} m")
+            danger = (f"cannot slow to c_dot {allowed:.3g} (now {state.c_dot:.3g}) within "
+                      f"the torque rows: separation {distance:.3f} m, "
+                      f"S_p {model.at(state.c_dot):.3f} m")
         if self.stopped:
             ready = danger is None and at_rest and distance - model.s0 >= p.release_margin
             self._release_clock = self._release_clock + dt if ready else 0.0
