@@ -177,6 +177,8 @@ class EpisodeMetrics:
         min_distance_m: min human-robot distance (m).
         ssm_violation_ticks: control ticks with min_distance < S_p (ISO/TS 15066 speed
             and separation, hri_envs.ssm_metric).
+        ssm_moving_violation_ticks: those of them with moving robots (DESIGN.md 5's
+            "stopped" negated).
         min_ssm_margin: min over ticks of min_distance - S_p (m).
         time_c_dot_below_1_s: time with c_dot < 1 - C_DOT_SLOW_TOL (measured at the end
             of each step, so exact per tick only when one step is one tick).
@@ -200,6 +202,7 @@ class EpisodeMetrics:
     status_counts: dict[str, int]
     shielded: bool
     ssm_violation_ticks: int = 0
+    ssm_moving_violation_ticks: int = 0
     min_ssm_margin: float = math.inf
 
     def _status(self, name: str) -> float:
@@ -255,6 +258,7 @@ class EpisodeMeter:
     status_counts: dict[str, int] = field(default_factory=dict)
     shielded: bool = False
     ssm_violation_ticks: int = 0
+    ssm_moving_violation_ticks: int = 0
     min_ssm_margin: float = math.inf
 
     def update(self, step: Step) -> None:
@@ -272,6 +276,7 @@ class EpisodeMeter:
         self.min_field_margin = min(self.min_field_margin, float(info["safety_margin_min"]))
         self.min_distance_m = min(self.min_distance_m, float(info["min_distance"]))
         self.ssm_violation_ticks += int(info["ssm_violation_ticks"])
+        self.ssm_moving_violation_ticks += int(info["ssm_moving_violation_ticks"])
         self.min_ssm_margin = min(self.min_ssm_margin, float(info["ssm_margin"]))
         if info["c_dot"] < 1.0 - C_DOT_SLOW_TOL:
             self.time_c_dot_below_1_s += ticks * self.dt

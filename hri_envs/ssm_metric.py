@@ -20,6 +20,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from hri_envs.core import STOPPED_SPEED
 from shields.brake import protective_brake
 from shields.ssm import Separation, protective_separation
 from shields.ssm_params import SSMParams
@@ -37,11 +40,15 @@ class SSMSample:
         separation: S_p and its terms.
         margin: min_distance - S_p, m (inf without a human).
         violation: min_distance < S_p (relative tolerance SSM_VIOLATION_RTOL).
+        moving_violation: a violation while the robots are not stopped (some joint
+            faster than hri_envs.core.STOPPED_SPEED): one the robots take part in; a
+            person who walks up to stopped robots makes the others.
     """
 
     separation: Separation
     margin: float
     violation: bool
+    moving_violation: bool = False
 
 
 def ssm_params(core) -> SSMParams:
@@ -57,7 +64,9 @@ def measure(core) -> SSMSample:
     distance = float(core.min_distance)
     margin = distance - sep.total if math.isfinite(distance) else math.inf
     violation = bool(distance < sep.total * (1.0 - SSM_VIOLATION_RTOL))
-    return SSMSample(separation=sep, margin=margin, violation=violation)
+    moving = bool(np.max(np.abs(core.qd)) > STOPPED_SPEED)
+    return SSMSample(separation=sep, margin=margin, violation=violation,
+                     moving_violation=violation and moving)
 
 
 def ssm_info(samples: list[SSMSample]) -> dict:
@@ -68,5 +77,6 @@ def ssm_info(samples: list[SSMSample]) -> dict:
         "ssm_margin": float(min(s.margin for s in samples)),
         "ssm_violation": bool(any(s.violation for s in samples)),
         "ssm_violation_ticks": int(sum(s.violation for s in samples)),
+        "ssm_moving_violation_ticks": int(sum(s.moving_violation for s in samples)),
         "ssm_terms": last.separation.to_info(),
     }

@@ -266,7 +266,8 @@ class SSMReport:
         active: "ssm_speed" when c_dot_allowed bound c_ddot, "tau" when the torque rows
             did, "c_ddot_max" for the action box.
         field, field_margin: F-bar and F-bar - F-bar_min when the env attached its field,
-            else NaN; lower_margin: NaN (not computed).
+            else NaN; lower_margin: NaN (not computed). NaN becomes None in
+            ``info["shield"]``.
         clearance: D, the smallest capsule clearance, m (inf without a human).
         stop_time: the protective brake's time to rest, s.
         separation: S_p at the applied plan speed, m; ssm_margin: D - separation.
@@ -439,7 +440,14 @@ def _ssm_step_info(flt: SSMFilter, reports: list[SSMReport], timings: bool) -> d
         summary["c_dot_allowed"] = float(reports[-1].c_dot_allowed)
     else:
         summary.update(dict.fromkeys(SSM_INFO_KEYS, None))
-    return summary
+    return _nan_to_none(summary)
+
+
+def _nan_to_none(summary: dict[str, Any]) -> dict[str, Any]:
+    """What the SSM shield does not compute (lower_margin, a field the env did not attach)
+    is None, not NaN: info must compare equal between two runs of the same seed."""
+    return {k: None if isinstance(v, float) and math.isnan(v) else v
+            for k, v in summary.items()}
 
 
 def _ssm_reset_info(timings: bool) -> dict[str, Any]:
