@@ -304,37 +304,36 @@ def plot_arms(
 
 
 def plot_ssm(runs: Sequence[TickTable], path: Path) -> Path:
-    """F-bar - F-bar_min and ssm_margin = min_distance - S_p over time, one line per run.
+    """F-bar and ssm_margin = min_distance - S_p over time, one line per run.
 
-    Top: the field's margin (below 0: an F-bar violation); bottom: the SSM margin of
-    ISO/TS 15066 (below 0: min_distance < S_p, an SSM violation). Each run in its arm's
-    colour; the shaded stretches are below zero.
+    Top: the safety field with F-bar_min (below it: an F-bar violation); bottom: the SSM
+    margin of ISO/TS 15066 (below 0: min_distance < S_p, an SSM violation). Each run in
+    its arm's colour, shaded where it violates.
     """
     fig, axes = plt.subplots(2, 1, figsize=(WIDTH_IN, 6.4), sharex=True)
+    f_min = float(runs[0].column("safety_field_min")[0])
     panels = (
-        (axes[0], lambda r: r.column("safety_field") - r.column("safety_field_min"),
-         "$\\bar F - \\bar F_{min}$"),
-        (axes[1], lambda r: r.column("ssm_margin"), "min distance $- S_p$ (m)"),
+        (axes[0], "safety_field", f_min, "$\\bar F$"),
+        (axes[1], "ssm_margin", 0.0, "min distance $- S_p$ (m)"),
     )
-    for ax, get, ylabel in panels:
-        lows = []
+    for ax, name, limit, ylabel in panels:
+        shown = []
         for run in runs:
-            t, y = run.column("t"), get(run)
+            t, y = run.column("t"), run.column(name)
             color = ARM_COLORS.get(run.name, "tab:gray")
             ax.plot(t, y, color=color, lw=1.3, label=run.name)
-            ax.fill_between(t, y, 0.0, where=y < 0.0, color=color, alpha=0.18, lw=0)
-            finite = y[np.isfinite(y)]
-            if finite.size:
-                lows.append(float(finite.min()))
-        ax.axhline(0.0, color=LIMIT_COLOR, lw=1.0)
+            ax.fill_between(t, y, limit, where=y < limit, color=color, alpha=0.2, lw=0)
+            shown.append(y[np.isfinite(y)])
+        values = np.concatenate(shown) if shown else np.zeros(1)
+        if values.size:
+            low, high = float(values.min()), float(np.percentile(values, 95))
+            pad = 0.05 * (high - low or 1.0)
+            ax.set_ylim(min(low, limit) - pad, max(high, limit) + pad)
+        ax.axhline(limit, color=LIMIT_COLOR, lw=1.0,
+                   label="$\\bar F_{min}$" if name == "safety_field" else None)
         ax.set_ylabel(ylabel)
-        if lows:
-            top = max(float(np.nanpercentile(get(r)[np.isfinite(get(r))], 95))
-                      for r in runs if np.isfinite(get(r)).any())
-            ax.set_ylim(min(lows) * 1.1 - 0.05 * abs(top), top)
-    axes[0].set_title("Safety field margin and ISO/TS 15066 SSM margin, by shield "
-                      "(shaded: violated)")
-    axes[0].legend(loc="upper right", ncols=len(runs))
+    axes[0].set_title("Safety field and ISO/TS 15066 SSM margin, by shield (shaded: violated)")
+    axes[0].legend(loc="upper right", ncols=len(runs) + 1)
     axes[1].set_xlabel("t (s)")
     fig.tight_layout()
     return _save(fig, path)

@@ -31,13 +31,16 @@ SUMMARY_KEYS = {
     "task_completion_time_s", "min_field_margin", "violation_ticks",
     "robot_caused_violation_ticks", "min_distance_m", "time_c_dot_below_1_s",
     "accel_bound_violations", "shield_status_counts", "shield_tick_time_mean_ms",
-    "shield_tick_time_p99_ms",
+    "shield_tick_time_p99_ms", "ssm_violation_ticks", "ssm_moving_violation_ticks",
+    "min_ssm_margin",
 }
 REQUIRED_COLUMNS = {
     "t", "safety_field", "safety_field_min", "c", "c_dot", "c_ddot", "min_distance", "cost",
-    "robot_caused_violation", "shield_status", *accel_columns(3),
+    "robot_caused_violation", "shield_status", "ssm_separation", "ssm_margin", "ssm_violation",
+    *accel_columns(3),
 }
-FIGURES = ("fig2_safety_field.png", "fig3_scaling.png", "fig4_accelerations.png")
+FIGURES = ("fig2_safety_field.png", "fig3_scaling.png", "fig4_accelerations.png",
+           "fig5_ssm.png")
 PNG_MAGIC = b"\x89PNG"
 GIF_MAGIC = b"GIF8"
 MP4_FTYP = b"ftyp"
@@ -69,7 +72,7 @@ def reproduction(tmp_path_factory) -> tuple[Path, str]:
 
 def test_reproduce_writes_every_file(reproduction):
     out, _ = reproduction
-    for name in ("shielded.csv", "unshielded.csv", "summary.json", *FIGURES):
+    for name in ("shielded.csv", "unshielded.csv", "ssm.csv", "summary.json", *FIGURES):
         assert (out / name).stat().st_size > 0, name
     for name in FIGURES:
         assert (out / name).read_bytes()[:4] == PNG_MAGIC
@@ -78,7 +81,7 @@ def test_reproduce_writes_every_file(reproduction):
 def test_reproduce_csv_has_one_row_per_tick_and_the_columns(reproduction):
     out, _ = reproduction
     for name, statuses in (("shielded.csv", {"optimal", "relaxed", "fallback"}),
-                           ("unshielded.csv", {"none"})):
+                           ("unshielded.csv", {"none"}), ("ssm.csv", {"optimal", "stopped"})):
         rows = read_csv(out / name)
         assert len(rows) == FIRST_ENCOUNTER_TICKS
         assert REQUIRED_COLUMNS <= set(rows[0])
@@ -109,6 +112,14 @@ def test_reproduce_summary_first_encounter(reproduction):
     assert sum(shielded["shield_status_counts"].values()) == FIRST_ENCOUNTER_TICKS
     assert unshielded["shield_tick_time_mean_ms"] is None
     assert "robot-caused violation ticks" in stdout and "shielded" in stdout
+    # the SSM baseline keeps min_distance >= S_p where both others break it, slowing more
+    ssm = summary["ssm"]
+    assert SUMMARY_KEYS <= set(ssm) and summary["settings"]["shields"] == ["cbf", "ssm", "none"]
+    assert ssm["ssm_violation_ticks"] == 0 and ssm["min_ssm_margin"] >= 0.0
+    assert shielded["ssm_moving_violation_ticks"] > 0 and unshielded["ssm_violation_ticks"] > 0
+    assert ssm["violation_ticks"] == 0 and ssm["min_distance_m"] > shielded["min_distance_m"]
+    assert ssm["time_c_dot_below_1_s"] > shielded["time_c_dot_below_1_s"]
+    assert "SSM violation ticks" in stdout and "ssm" in stdout
 
 
 def test_shielded_accelerations_stay_in_their_bounds(reproduction):
@@ -159,6 +170,24 @@ def test_compare_two_paired_episodes(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["settings"]["episodes"] == 2
     assert "failure rate" in stdout and "95% CI" in stdout
+    assert set(summary) == {"settings", "shielded", "unshielded", "shielded_minus_unshielded"}
+
+
+def test_compare_three_ways(tmp_path):
+    """--shield cbf,ssm,none: three arms in table order, ssm - shielded beside today's
+    shielded - unshielded, the SSM metrics per episode."""
+    code, stdout, stderr = run_cli(
+        ["compare", "--shield", "none,ssm,cbf", "--episodes", "1", "--duration", "1",
+         "--out", str(tmp_path), "--no-progress"])
+    assert code == 0, stderr
+    rows = read_csv(tmp_path / "episodes.csv")
+    assert [r["arm"] for r in rows] == ["shielded", "unshielded", "ssm"]
+    assert {"ssm_violation_ticks", "ssm_moving_violation_ticks", "min_ssm_margin"} <= set(rows[0])
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert {"ssm", "shielded_minus_unshielded", "ssm_minus_shielded"} <= set(summary)
+    assert summary["ssm"]["min_ssm_margin"]["mean"] > 0
+    header = stdout.splitlines()[2]
+    assert header.index("shielded") < header.index("unshielded") < header.index("ssm -")
 
 
 def test_bootstrap_mean_is_seeded_and_skips_nan():
@@ -266,6 +295,8 @@ def _bad_input_cases(tmp: Path) -> dict[str, list[str]]:
         "zero timesteps": ["train", "--timesteps", "0", "--out", out],
         "too many envs": ["train", "--timesteps", "10", "--n-envs", "999", "--out", out],
         "zero human steps": ["train-human", "--steps", "0", "--out", out],
+        "unknown shield": ["compare", "--shield", "cbf,iso", "--out", out],
+        "reproduce without cbf": ["reproduce", "--shield", "ssm,none", "--out", out],
     }
 
 
@@ -274,7 +305,7 @@ def _bad_input_cases(tmp: Path) -> dict[str, list[str]]:
     ["unknown policy", "missing model", "zero episodes", "negative duration",
      "unwritable out", "missing out", "no command", "unloadable model",
      "missing human model", "unknown algorithm", "zero timesteps", "too many envs",
-     "zero human steps"],
+     "zero human steps", "unknown shield", "reproduce without cbf"],
 )
 def test_bad_input_is_one_line_and_exit_2(case, tmp_path):
     if case == "unloadable model":

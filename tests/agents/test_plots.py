@@ -123,6 +123,34 @@ def test_compare_says_how_many_episodes_a_mean_covers(figures, tmp_path):
     assert [t.get_text() for t in ret.get_xticklabels()] == ["unshielded", "shielded"]
 
 
+def test_three_arms_are_drawn_in_order(figures, tmp_path):
+    metrics = (("return", "return"),)
+    values = {arm: {"return": np.array([1.0, 2.0])} for arm in ("ssm", "shielded", "unshielded")}
+    intervals = {arm: {"return": (1.5, 1.0, 2.0)} for arm in values}
+    plots.plot_arms(metrics, values, intervals, "t", tmp_path / "c.png")
+    labels = [t.get_text() for t in figures[0].axes[0].get_xticklabels()]
+    assert labels == ["unshielded", "shielded", "ssm"]
+
+
+def test_fig5_draws_the_field_and_the_ssm_margin_per_run(figures, tmp_path):
+    class Run:
+        def __init__(self, name: str, shift: float) -> None:
+            self.name = name
+            t = np.linspace(0.0, 10.0, 101)
+            self._columns = {"t": t, "safety_field": 70.0 + 5 * np.cos(t) + shift,
+                             "safety_field_min": np.full_like(t, 68.0),
+                             "ssm_margin": np.sin(t) + shift}
+
+        def column(self, name: str) -> np.ndarray:
+            return self._columns[name]
+
+    runs = [Run("shielded", 0.0), Run("unshielded", -1.0), Run("ssm", 2.0)]
+    plots.plot_ssm(runs, tmp_path / "fig5.png")
+    top, bottom = figures[0].axes[:2]
+    assert [line.get_label() for line in top.get_lines()[:3]] == [r.name for r in runs]
+    assert len(bottom.collections) == 3      # one below-zero fill per run
+
+
 def test_the_figures_are_written(tmp_path):
     shielded, unshielded = field_runs()
     for path in (plots.plot_safety_field(shielded, unshielded, tmp_path / "fig2.png"),
