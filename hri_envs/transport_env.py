@@ -65,6 +65,14 @@ key                               content
                                   0.01 m/s or rad/s (DESIGN.md 5)
 ``robots_stopped``                every joint speed <= 0.01 at the end of the step
 ``protective_stop_ticks``         ticks on which a shield's protective stop acted
+``ssm_separation``                ISO/TS 15066 protective separation distance S_p at the
+                                  last tick (m; hri_envs.ssm_metric, shields.SSMParams)
+``ssm_margin``                    min over the ticks of min_distance - S_p (m)
+``ssm_violation``                 whether any tick had min_distance < S_p
+``ssm_violation_ticks``           number of such ticks
+``ssm_moving_violation_ticks``    those of them with some joint faster than 0.01
+``ssm_terms``                     S_p's terms at the last tick (s_h, s_r, s_s, intrusion,
+                                  uncertainties, reaction and stop time, speeds)
 ``joint_positions``               q (N, 8) at the end of the step
 ``joint_velocities``              qd (N, 8) at the end of the step
 ``joint_accelerations``           measured qdd (N, 8), mean over the last tick
