@@ -14,23 +14,25 @@ rate, as the bases do here). The envs compare S_p with the true distance
 (``ssm_margin = min_distance - S_p``, ``hri_envs.ssm_metric``).
 
 :class:`SSMFilter` is the baseline shield of industrial practice: it scales the plan
-speed c_dot and zeroes delta_u. On the plan the joints move as ``qdot = b c_dot``
-(b = clik_b), so the fastest point's speed is ``k c_dot`` (k = its speed per unit
-c_dot) and the brake stops the plan in ``T_s = c_dot / lambda_b`` (lambda_b the
-brake's rate at unit plan speed, a constant deceleration of c_dot): S_p is a quadratic
-in c_dot,
+speed c_dot and zeroes delta_u. Scaling c_dot scales the robots' motion on the plan:
+the fastest point's speed is ``k c_dot`` and the brake's stop time ``c_dot / lambda_b``
+(a constant deceleration of c_dot), with k and lambda_b read off the present motion
+and the present brake (so the model equals :func:`protective_separation` at the
+present c_dot) or, from rest, off the plan's direction b = clik_b and the brake at unit
+plan speed. S_p is then a quadratic in c_dot,
 
-    S_p(c_dot) = v_h T_r + C + Z_d + Z_r + (v_h / lambda_b + k T_r) c_dot
-                 + k / (2 lambda_b) c_dot^2,
+    S_p(c_dot) = v_h T + C + Z_d + Z_r + (v_h / lambda_b + k T) c_dot
+                 + k / (2 lambda_b) c_dot^2,       T = T_r + one control period,
 
-and the filter keeps c_dot at most the root ``c_dot_allowed`` with S_p = D, D the
-conservative separation (the smallest capsule clearance, shields.clearance, never above
-the true distance). c_ddot is the policy's, lowered to reach c_dot_allowed at the end of
-the tick and kept within the torque rows (35, exact form) with delta_u = 0. When that
-cannot be done (the person is within S_p even at rest, or the torque rows cannot slow
-the plan enough in one tick) it applies the protective stop (shields.brake) and holds
-the robots until the separation exceeds S_p at rest by ``release_margin`` for
-``release_time`` (ISO/TS 15066 allows the automatic restart of SSM).
+(the extra period: the filter asks for S_p <= D at the end of the tick), and the filter
+keeps c_dot at most the root ``c_dot_allowed`` of S_p = D, D the conservative separation
+(the smallest capsule clearance, shields.clearance, never above the true distance).
+c_ddot is the policy's, lowered to reach c_dot_allowed at the end of the tick and kept
+within the torque rows (35, exact form) with delta_u = 0. When that cannot be done (the
+person is within S_p even at rest, or the torque rows cannot slow the plan enough in one
+tick) it applies the protective stop (shields.brake) and holds the robots until the
+separation exceeds S_p at rest by ``release_margin`` for ``release_time`` (ISO/TS 15066
+allows the automatic restart of SSM).
 
 The filter makes no claim about the safety field F-bar: its stop ticks are never marked
 unavoidable (ControlCommand.unavoidable), so every robot-caused F-bar violation behind
