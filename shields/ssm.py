@@ -264,7 +264,7 @@ class SSMReport:
         unavoidable, onset: always False (module docstring).
         slack: S_p at the applied speed minus the separation, >= 0, m.
         correction: |filtered - policy| in normalised action units.
-        solve_time_s: 0 (no QP); filter_time_s: the whole filter call.
+        solve_time_s: 0 (no QP); filter_time_s: the whole filter call; solver: None.
         active: "ssm_speed" when c_dot_allowed bound c_ddot, "tau" when the torque rows
             did, "c_ddot_max" for the action box.
         field, field_margin: F-bar and F-bar - F-bar_min when the env attached its field,
@@ -295,6 +295,7 @@ class SSMReport:
     onset: bool = False
     solve_time_s: float = 0.0
     lower_margin: float = math.nan
+    solver: str | None = None
 
     def to_info(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
