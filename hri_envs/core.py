@@ -30,7 +30,7 @@ from hri_envs.robot import RobotDynamicsParams, RobotLimits
 from hri_envs.sim import BulletWorld, Capsule
 from hri_envs.skeleton import BONES, HumanState
 from hri_envs.task import NominalTrajectory, analytic_pose, scaled_reference, task_jacobian
-from shields.field import evaluate_field
+from shields.field import evaluate_field, evaluate_fields
 from shields.state import ControlCommand, ShieldState
 
 #: A control filter returns a ControlCommand, or a plain (c_ddot, delta_u) pair.
@@ -327,6 +327,7 @@ class TransportCore:
         self._human_state = self._current_human()
         self._place_bodies()
         h = self._human_state
+        self.frozen_fields = None
         if h is None:
             self.field_eval = None
             self.field_value, self.field_per_robot = np.inf, np.full(self.n_robots, np.inf)
@@ -334,21 +335,33 @@ class TransportCore:
             self.min_distance = np.inf
             return
         s = self.safety
-        ev = evaluate_field(
-            kin.seg_p0, kin.seg_p1, kin.seg_v0, kin.seg_v1,
-            h.positions, h.velocities, h.accelerations, m_h=s.m_h, f_min=s.f_min,
-        )
+        if getattr(self._filter, "wants_frozen_fields", False):
+            # the shield's frozen fields (gated, ungated) in one pass with the real one:
+            # they share the geometry, each equals its own call bit for bit
+            still = np.zeros_like(h.velocities)
+            ev, *frozen_pair = evaluate_fields(
+                kin.seg_p0, kin.seg_p1, kin.seg_v0, kin.seg_v1, h.positions,
+                ((h.velocities, h.accelerations, True), (still, still, True),
+                 (still, still, False)), m_h=s.m_h, f_min=s.f_min,
+            )
+            self.frozen_fields = tuple(frozen_pair)
+        else:
+            ev = evaluate_field(
+                kin.seg_p0, kin.seg_p1, kin.seg_v0, kin.seg_v1,
+                h.positions, h.velocities, h.accelerations, m_h=s.m_h, f_min=s.f_min,
+            )
         self.field_eval = ev
         self.field_value, self.field_per_robot = float(ev.value), np.asarray(ev.per_robot)
         self.frozen_rate = 0.0
         if self._is_violation(self.field_value):
             # dF/dt with the human frozen: the part of the field's change the robots
             # cause (DESIGN.md 5). Only a violating tick needs it.
-            frozen = evaluate_field(
-                kin.seg_p0, kin.seg_p1, kin.seg_v0, kin.seg_v1,
-                h.positions, np.zeros_like(h.velocities), np.zeros_like(h.accelerations),
-                m_h=s.m_h, f_min=s.f_min,
-            )
+            frozen = self.frozen_fields[0] if self.frozen_fields is not None else \
+                evaluate_field(
+                    kin.seg_p0, kin.seg_p1, kin.seg_v0, kin.seg_v1, h.positions,
+                    np.zeros_like(h.velocities), np.zeros_like(h.accelerations),
+                    m_h=s.m_h, f_min=s.f_min,
+                )
             a0 = np.einsum("nlij,nj->nli", kin.seg_jac0, qdd_applied) + kin.seg_jdqd0
             a1 = np.einsum("nlij,nj->nli", kin.seg_jac1, qdd_applied) + kin.seg_jdqd1
             self.frozen_rate = float(frozen.rate(a0, a1))
@@ -410,6 +423,8 @@ class TransportCore:
             c_ddot_max=self.action_scale.c_ddot_max,
             delta_u_max=np.asarray(self.action_scale.delta_u_max),
             m_h=self.safety.m_h, f_min=self.safety.f_min, field=self.field_eval,
+            frozen_field=None if self.frozen_fields is None else self.frozen_fields[0],
+            lower_field=None if self.frozen_fields is None else self.frozen_fields[1],
             seg_radius=self.seg_radius if h is not None else None,
             human_bones=self.human_bones if h is not None else None,
             bone_radius=self.bone_radius if h is not None else None,

@@ -95,9 +95,13 @@ class _NoHuman:
 
 
 def evaluate_tick_fields(state: ShieldState) -> FieldSet:
-    """Default :data:`FieldsFn`: the env's real field if it attached one, and the frozen
-    gated and ungated fields from one :func:`shields.field.evaluate_fields` call (they
-    share their geometry)."""
+    """Default :data:`FieldsFn`: the fields the env attached (``field``, and
+    ``frozen_field`` and ``lower_field`` when it evaluated them in the same pass), and
+    the others from one :func:`shields.field.evaluate_fields` call (they share their
+    geometry)."""
+    if state.field is not None and state.frozen_field is not None \
+            and state.lower_field is not None:
+        return FieldSet(state.field, state.frozen_field, state.lower_field)
     if state.human_p.shape[0] == 0:
         zeros = np.zeros_like(state.seg_p0)
         empty = _NoHuman(math.inf, zeros, zeros, 0.0)
@@ -271,6 +275,12 @@ class SafetyFilter:
         """Start the supervisor of a new episode (the counts go on)."""
         self.supervisor.reset()
         self.last = None
+
+    @property
+    def reads_frozen_fields(self) -> bool:
+        """Whether the filter reads ShieldState.frozen_field and lower_field when the env
+        attaches them (the default ``fields``, :func:`evaluate_tick_fields`)."""
+        return self._fields is evaluate_tick_fields
 
     def control_hook(
         self, state: ShieldState, c_ddot: float, delta_u: np.ndarray

@@ -55,6 +55,12 @@ class ShieldState:
             turns the clearance barrier off (an env without body geometry).
         human_bones: the human's bones as pairs of point indices, (n_b, 2) int.
         bone_radius: radius of each bone's capsule, (n_b,) in m.
+        frozen_field, lower_field: optionally, beside ``field``, the field of these
+            arrays with the human frozen (human_v = human_a = 0), gated and ungated
+            (``gated=False``, docs/SHIELD.md C.1), from the same
+            ``shields.field.evaluate_fields`` pass as ``field`` (it shares their
+            geometry, and each result equals a call of its own bit for bit); ``None``
+            makes the shield evaluate them.
     """
 
     q: np.ndarray
@@ -91,6 +97,8 @@ class ShieldState:
     seg_radius: np.ndarray | None = None
     human_bones: np.ndarray | None = None
     bone_radius: np.ndarray | None = None
+    frozen_field: Any = None
+    lower_field: Any = None
 
     @property
     def n_robots(self) -> int:
@@ -188,7 +196,7 @@ class ShieldState:
                     )
                 if not np.isfinite(arr).all():
                     raise ShieldConfigError(f"ShieldState.{f.name} contains NaN or inf")
-            elif f.name == "field":
+            elif f.name in _FIELD_FIELDS:
                 continue
             elif not np.isfinite(value):
                 raise ShieldConfigError(f"ShieldState.{f.name} is not finite: {value}")
@@ -230,6 +238,7 @@ class ShieldState:
 
 
 _BODY_FIELDS = ("seg_radius", "human_bones", "bone_radius")
+_FIELD_FIELDS = ("field", "frozen_field", "lower_field")
 _ARRAY_FIELDS = (
     "q", "qd", "clik_a", "clik_b", "task_jacobian", "seg_p0", "seg_p1", "seg_v0", "seg_v1",
     "seg_jac0", "seg_jac1", "seg_jdqd0", "seg_jdqd1", "human_p", "human_v", "human_a",

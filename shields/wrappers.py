@@ -167,6 +167,12 @@ class ControlTickHook:
         self._wrapper = weakref.ref(wrapper)
         self._filter = flt
 
+    @property
+    def wants_frozen_fields(self) -> bool:
+        """Asks the env to attach ShieldState.frozen_field and lower_field, evaluated in
+        one pass with its own field (hri_envs.core), when the filter reads them."""
+        return self._filter.reads_frozen_fields
+
     def __call__(
         self, state: ShieldState, c_ddot: float, delta_u: np.ndarray
     ) -> ControlCommand:

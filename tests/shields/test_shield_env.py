@@ -13,6 +13,8 @@ Every run is made once per module (``episodes`` caches them); ``pytest -s`` prin
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from shield_scenarios import (
@@ -29,6 +31,7 @@ from shield_scenarios import (
 from agents.policies import PaperController
 from hri_envs.core import SafetySpec
 from shields.cbf import CBFParams
+from shields.filter import evaluate_tick_fields
 from shields.qp import DaqpSolve, ShieldQP
 
 FIELD_MIN = SafetySpec().field_min     # the env's default F-bar_min (68)
@@ -269,3 +272,20 @@ def test_full_default_run(episodes, policy):
     assert_within_limits(ep)
     bare = episodes("default", policy, 0, shielded=False, duration=FULL_DEFAULT_DURATION)
     assert bare.failed, bare.summary()
+
+
+def test_the_envs_frozen_fields_are_the_shields_own_bit_for_bit():
+    """Behind CBFShield the env attaches the frozen gated and ungated fields it evaluates
+    in one pass with its own (ShieldState.frozen_field, lower_field): the very numbers
+    the filter computes without them, so the shield's rows do not change."""
+    ep = run_episode(SCENARIOS["charges_load_cell"](0, duration=12.0), "adversarial", 0,
+                     shielded=True, keep_ticks=True)
+    attached = [t.state for t in ep.ticks if t.state.frozen_field is not None]
+    assert len(attached) >= 0.9 * len(ep.ticks) > 0
+    for state in attached[::7]:
+        own = evaluate_tick_fields(dataclasses.replace(state, frozen_field=None,
+                                                       lower_field=None))
+        for mine, theirs in ((state.frozen_field, own.frozen), (state.lower_field, own.lower)):
+            assert mine.value == theirs.value and mine.w == theirs.w
+            np.testing.assert_array_equal(mine.W0, theirs.W0)
+            np.testing.assert_array_equal(mine.W1, theirs.W1)
