@@ -8,8 +8,11 @@
    state assembly (``env.unwrapped.shield_state()``, timed once per policy step on the
    live env), then, replayed on the logged states, the whole ``SafetyFilter.filter``
    call and its QP solve. The env evaluates the field once per tick for its own
-   ``info`` and attaches it to the state (``ShieldState.field``), so the filter does
-   not evaluate it again; its cost is shown apart (``evaluate_field`` on the arrays).
+   ``info`` and attaches it to the state (``ShieldState.field``), behind the shield
+   with the two frozen fields the filter reads in the same pass
+   (``ShieldState.frozen_field``, ``lower_field``), so the filter does not evaluate
+   them again; that pass is timed apart (``evaluate_fields`` on the arrays, as the
+   env calls it), and "assembly + field + filter" is the shield's whole tick.
 2. The env tick with and without the shield (same scenario; the unshielded run uses
    PaperController, as the adversarial policy saturates the torques at once), so the
    shield's share is visible.
@@ -37,7 +40,7 @@ import qpsolvers  # noqa: E402
 from shield_scenarios import SCENARIOS, make_policy  # noqa: E402
 
 from shields.cbf import CBFParams  # noqa: E402
-from shields.field import evaluate_field  # noqa: E402
+from shields.field import evaluate_field, evaluate_fields  # noqa: E402
 from shields.filter import SafetyFilter  # noqa: E402
 from shields.qp import SOLVER_OPTIONS, residual  # noqa: E402
 from shields.wrappers import CBFShield  # noqa: E402
@@ -87,13 +90,24 @@ def run(scenario: str, policy: str, duration: float, *, shielded: bool):
     return per_tick, assembly, log
 
 
+def env_field(state) -> None:
+    """The env's field pass for this state: the real field alone, or with the frozen
+    gated and ungated fields when it attached them (hri_envs.core)."""
+    args = (state.seg_p0, state.seg_p1, state.seg_v0, state.seg_v1, state.human_p)
+    if getattr(state, "frozen_field", None) is None:  # (code before the shared pass)
+        evaluate_field(*args, state.human_v, state.human_a, m_h=state.m_h, f_min=state.f_min)
+        return
+    still = np.zeros_like(state.human_v)
+    evaluate_fields(*args, ((state.human_v, state.human_a, True), (still, still, True),
+                            (still, still, False)), m_h=state.m_h, f_min=state.f_min)
+
+
 def bench_tick(log, assembly, tick_shield, tick_bare) -> None:
     shield = SafetyFilter(CBFParams())
     field_t, total, solve, statuses = [], [], [], {}
     for state, c_ddot, delta_u, _ in log:
         t = time.perf_counter()
-        evaluate_field(state.seg_p0, state.seg_p1, state.seg_v0, state.seg_v1, state.human_p,
-                       state.human_v, state.human_a, m_h=state.m_h, f_min=state.f_min)
+        env_field(state)
         field_t.append(time.perf_counter() - t)
         result = shield.filter(state, c_ddot, delta_u)
         total.append(result.report.filter_time_s)
@@ -108,7 +122,10 @@ def bench_tick(log, assembly, tick_shield, tick_bare) -> None:
     print(f"   whole SafetyFilter.filter call                  {us(total)}")
     tick_us = 1e6 * (med_assembly + med_total)
     print(f"   shield tick = assembly + filter (medians)       {tick_us:10.1f}")
-    print(f"   (field F-bar + affine rate, done by the env     {us(field_t)})")
+    print(f"   (the env's field pass: F-bar + affine rate      {us(field_t)})")
+    whole = 1e6 * (np.asarray(assembly).mean() + np.asarray(field_t) + np.asarray(total))
+    print(f"   assembly (mean) + field pass + filter, per tick {np.median(whole):10.1f} "
+          f"{np.percentile(whole, 99):10.1f}   min {whole.min():.1f}")
     print(f"   statuses: {statuses}")
     print("\n2. env control tick (env.step / ticks)                 median        p99 [us]")
     print(f"   without the shield                              {us(tick_bare)}")
