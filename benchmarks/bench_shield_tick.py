@@ -64,7 +64,7 @@ class LoggingShield(CBFShield):
 
 def us(samples) -> str:
     arr = 1e6 * np.asarray(samples, dtype=float)
-    return f"{np.median(arr):10.1f} {np.percentile(arr, 99):10.1f}"
+    return f"{np.median(arr):10.1f} {np.percentile(arr, 99):10.1f} {arr.min():10.1f}"
 
 
 def run(scenario: str, policy: str, duration: float, *, shielded: bool):
@@ -114,7 +114,8 @@ def bench_tick(log, assembly, tick_shield, tick_bare) -> None:
         solve.append(result.report.solve_time_s)
         statuses[result.report.status] = statuses.get(result.report.status, 0) + 1
     med_assembly, med_total = np.median(assembly), np.median(total)
-    print(f"\n1. one shield tick on {len(log)} logged env states (daqp)     median        p99 [us]")
+    print(f"\n1. one shield tick on {len(log)} logged env states (daqp)     median        p99"
+          "        min [us]")
     print(f"   state assembly env.unwrapped.shield_state()     {us(assembly)}")
     print(f"   QP solve (fast path or qpsolvers + daqp)        {us(solve)}")
     rest = np.asarray(total) - np.asarray(solve)
@@ -123,11 +124,11 @@ def bench_tick(log, assembly, tick_shield, tick_bare) -> None:
     tick_us = 1e6 * (med_assembly + med_total)
     print(f"   shield tick = assembly + filter (medians)       {tick_us:10.1f}")
     print(f"   (the env's field pass: F-bar + affine rate      {us(field_t)})")
-    whole = 1e6 * (np.asarray(assembly).mean() + np.asarray(field_t) + np.asarray(total))
-    print(f"   assembly (mean) + field pass + filter, per tick {np.median(whole):10.1f} "
-          f"{np.percentile(whole, 99):10.1f}   min {whole.min():.1f}")
+    whole = 1e6 * (med_assembly + np.asarray(field_t) + np.asarray(total))
+    print(f"   assembly (median) + field pass + filter / tick  {us(whole / 1e6)}")
     print(f"   statuses: {statuses}")
-    print("\n2. env control tick (env.step / ticks)                 median        p99 [us]")
+    print("\n2. env control tick (env.step / ticks)                 median        p99        min"
+          " [us]")
     print(f"   without the shield                              {us(tick_bare)}")
     print(f"   with CBFShield                                  {us(tick_shield)}")
     share = (med_assembly + med_total) / np.median(tick_shield)
@@ -155,8 +156,8 @@ def bench_solvers(log) -> None:
     ref = results[REFERENCE_SOLVER][1]
     print(f"\n3. solvers on the {len(qps)} of {len(log)} logged QPs that need one"
           f" (the rest: fast path)")
-    print(f"   {'solver':<10}     median        p99 [us]   failed   max|z - z_{REFERENCE_SOLVER}|"
-          "   max hard residual")
+    print(f"   {'solver':<10}     median        p99        min [us]   failed"
+          f"   max|z - z_{REFERENCE_SOLVER}|   max hard residual")
     for name in names:
         times, zs = results[name]
         fails = sum(z is None for z in zs)
