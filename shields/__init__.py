@@ -12,8 +12,9 @@ from shields.errors import IncompatibleEnvError, ShieldConfigError, ShieldError
 from shields.filter import SafetyFilter, ShieldReport
 from shields.parallel import ParallelCBFShield
 from shields.params import CBFParams, ClearanceParams, StopParams
-from shields.ssm import ParallelSSMShield, SSMFilter, SSMShield
+from shields.ssm_filter import SSMFilter
 from shields.ssm_params import SSMParams
+from shields.ssm_wrappers import ParallelSSMShield, SSMShield
 from shields.state import ControlCommand, ShieldState
 from shields.wrappers import CBFShield, ShieldTimings
 
