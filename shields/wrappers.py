@@ -170,8 +170,9 @@ class ControlTickHook:
     @property
     def wants_frozen_fields(self) -> bool:
         """Asks the env to attach ShieldState.frozen_field and lower_field, evaluated in
-        one pass with its own field (hri_envs.core), when the filter reads them."""
-        return self._filter.reads_frozen_fields
+        one pass with its own field (hri_envs.core), when the filter reads them (a
+        SafetyFilter with its default fields; not the SSM filter)."""
+        return bool(getattr(self._filter, "reads_frozen_fields", False))
 
     def __call__(
         self, state: ShieldState, c_ddot: float, delta_u: np.ndarray
