@@ -7,6 +7,7 @@ Every function takes plain per-run tables (anything with ``name`` and
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Protocol
@@ -27,8 +28,10 @@ FONT_SIZE = 10
 SHIELDED_COLOR = "tab:blue"
 UNSHIELDED_COLOR = "tab:orange"
 SSM_COLOR = "tab:green"
-#: Each arm's colour, in the order the comparison plot draws them.
-ARM_COLORS = {"unshielded": UNSHIELDED_COLOR, "shielded": SHIELDED_COLOR, "ssm": SSM_COLOR}
+#: Each arm's colour, in the order the comparison plot draws them (the tables' order).
+ARM_COLORS = {"shielded": SHIELDED_COLOR, "unshielded": UNSHIELDED_COLOR, "ssm": SSM_COLOR}
+#: Panel titles wrap at this many characters (three panels share the figure's width).
+TITLE_WRAP = 40
 LIMIT_COLOR = "black"
 NOMINAL_COLOR = "tab:gray"
 VIOLATION_COLOR = "tab:red"
@@ -264,7 +267,7 @@ def plot_arms(
     Args:
         metrics: (key, axis label) of each panel.
         values: arm -> key -> per-episode values, paired by index; drawn in the order
-            unshielded, shielded, ssm (then any other arm).
+            shielded, unshielded, ssm (then any other arm), as the tables.
         intervals: arm -> key -> (mean, low, high).
     """
     n = len(metrics)
@@ -295,11 +298,11 @@ def plot_arms(
                       for name, v in zip(names, series, strict=True)]
         ax.set_xticks(xs, labels)
         ax.set_xlim(-0.6, len(arms) - 0.4)
-        ax.set_title(label)
+        ax.set_title(textwrap.fill(label, TITLE_WRAP))
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.35 / fig.get_figheight()))
     return _save(fig, path)
 
 

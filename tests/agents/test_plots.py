@@ -119,8 +119,8 @@ def test_compare_says_how_many_episodes_a_mean_covers(figures, tmp_path):
     plots.plot_comparison(metrics, unshielded, shielded, intervals, "t", tmp_path / "c.png")
     completion, ret = figures[0].axes[:2]
     assert [t.get_text() for t in completion.get_xticklabels()] == [
-        "unshielded\nn = 2 of 2", "shielded\nn = 1 of 2"]
-    assert [t.get_text() for t in ret.get_xticklabels()] == ["unshielded", "shielded"]
+        "shielded\nn = 1 of 2", "unshielded\nn = 2 of 2"]
+    assert [t.get_text() for t in ret.get_xticklabels()] == ["shielded", "unshielded"]
 
 
 def test_three_arms_are_drawn_in_order(figures, tmp_path):
@@ -129,7 +129,7 @@ def test_three_arms_are_drawn_in_order(figures, tmp_path):
     intervals = {arm: {"return": (1.5, 1.0, 2.0)} for arm in values}
     plots.plot_arms(metrics, values, intervals, "t", tmp_path / "c.png")
     labels = [t.get_text() for t in figures[0].axes[0].get_xticklabels()]
-    assert labels == ["unshielded", "shielded", "ssm"]
+    assert labels == ["shielded", "unshielded", "ssm"]     # the tables' order
 
 
 def test_fig5_draws_the_field_and_the_ssm_margin_per_run(figures, tmp_path):
