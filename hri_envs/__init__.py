@@ -16,7 +16,10 @@ carries the matching ``max_episode_steps`` (``ceil(max_episode_time * policy_hz)
 
 from gymnasium.envs.registration import register
 
+from hri_envs.perception import Perception
+
 __version__ = "0.1.0"
+__all__ = ["Perception"]
 
 register(
     id="hri_envs/CooperativeTransport-v0",

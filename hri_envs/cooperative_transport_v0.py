@@ -115,6 +115,7 @@ from hri_envs.human_views import (
     human_observation_bounds,
     human_reward_terms,
 )
+from hri_envs.perception import Perception
 from hri_envs.sim import CameraSpec
 from hri_envs.views import (
     DEFAULT_EPISODE_TIME_S,
@@ -187,6 +188,8 @@ class CooperativeTransportParallelEnv(ParallelEnv):
         reward_weights: weights of the task reward (robots and scaler).
         human_reward_weights: weights of the cooperative human's reward.
         camera: the rgb_array camera.
+        perception: the person tracker between the human and the shield
+            (:class:`hri_envs.Perception`); None: the true human (as the Gymnasium env).
     """
 
     metadata = {
@@ -216,6 +219,7 @@ class CooperativeTransportParallelEnv(ParallelEnv):
         reward_weights: RewardWeights | None = None,
         human_reward_weights: HumanRewardWeights | None = None,
         camera: CameraSpec | None = None,
+        perception: Perception | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigurationError(
@@ -251,6 +255,7 @@ class CooperativeTransportParallelEnv(ParallelEnv):
             clamp_time_scaling=clamp_time_scaling,
             gui=render_mode == "human",
             fidelity=fidelity,
+            perception=perception,
         )
         self.metadata = {**self.metadata, "render_fps": policy_hz}
         n = self.core.n_robots
@@ -321,6 +326,11 @@ class CooperativeTransportParallelEnv(ParallelEnv):
     def shield_state(self):
         """The current control tick's ``shields.state.ShieldState``."""
         return self.core.shield_state()
+
+    def perception_bounds(self):
+        """``shields.robust.PerceptionBounds`` of what the shield reads of the human
+        (``perception=``), or None for perfect perception (the robust shield reads it)."""
+        return self.core.perception_bounds()
 
     def set_control_filter(self, fn) -> None:
         """Install a per-control-tick filter of the robots' and scaler's action (the shields)."""

@@ -25,11 +25,13 @@ from hri_envs.formation import initial_configuration
 from hri_envs.human import ScriptedHuman, VelocityHuman
 from hri_envs.kinematics import KinematicsResult, forward_kinematics
 from hri_envs.link_shapes import segment_radii
+from hri_envs.perception import Perception, Tracker
 from hri_envs.robot import RobotDynamicsParams, RobotLimits
 from hri_envs.sim import BulletWorld, Capsule
 from hri_envs.skeleton import BONES, HumanState
 from hri_envs.task import NominalTrajectory, analytic_pose, scaled_reference, task_jacobian
 from shields.field import evaluate_field
+from shields.robust import PerceptionBounds
 from shields.state import ControlCommand, ShieldState
 
 #: A control filter returns a ControlCommand, or a plain (c_ddot, delta_u) pair.
@@ -161,6 +163,7 @@ class TransportCore:
         clamp_time_scaling: bool = True,
         gui: bool = False,
         fidelity: str = "paper",
+        perception: Perception | None = None,
     ) -> None:
         if human not in HUMAN_MODES:
             raise ConfigurationError(f"human must be one of {HUMAN_MODES}, got {human!r}")
@@ -176,6 +179,14 @@ class TransportCore:
         self.human_policy = human_policy
         self.n_robots = self.cell.n_robots
         self.dt = 1.0 / self.rates.control_hz
+        if perception is not None and not isinstance(perception, Perception):
+            raise ConfigurationError(
+                f"perception must be a hri_envs.Perception or None, got {perception!r}")
+        self.perception = perception if perception is not None else Perception()
+        self.perception.check_rate(self.rates.control_hz)
+        # what the shield reads of the human (hri_envs.perception); None: the true human
+        self._tracker = None if self.perception.is_perfect else Tracker(self.perception, self.dt)
+        self._seen: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
         gains = clik_gains or ClikGains()
         radius = gains.held_step_radius(self.dt)
@@ -242,6 +253,10 @@ class TransportCore:
         else:
             self._human = None
         self._qdd = np.zeros_like(self.q0)
+        if self._tracker is not None and self._human is not None:
+            # its own stream, drawn after the human's jitter: perfect runs draw nothing
+            self._tracker.reset(np.random.default_rng(int(rng.integers(2**63))),
+                                self._current_human().positions)
         self._refresh(qdd_applied=self._qdd)
         self._ready = True
         self.task_complete = False
@@ -324,6 +339,8 @@ class TransportCore:
         self._human_state = self._current_human()
         self._place_bodies()
         h = self._human_state
+        self._seen = None if self._tracker is None or h is None else self._tracker.observe(
+            h.positions)
         if h is None:
             self.field_eval = None
             self.field_value, self.field_per_robot = np.inf, np.full(self.n_robots, np.inf)
@@ -392,25 +409,34 @@ class TransportCore:
             raise StateError("call reset() before asking for the shield state")
         kin, h, lim = self.kin, self._human_state, self.limits
         empty = np.zeros((0, 3))
+        if h is None:
+            human = (empty, empty, empty)
+        elif self._seen is None:
+            human = (h.positions, h.velocities, h.accelerations)
+        else:
+            human = self._seen  # the tracker's: the shield evaluates its own field
         return ShieldState(
             q=self.q, qd=self.qd, c=self.c, c_dot=self.c_dot,
             clik_a=self._clik.a, clik_b=self._clik.b, task_jacobian=self.pose.jacobian,
             seg_p0=kin.seg_p0, seg_p1=kin.seg_p1, seg_v0=kin.seg_v0, seg_v1=kin.seg_v1,
             seg_jac0=kin.seg_jac0, seg_jac1=kin.seg_jac1,
             seg_jdqd0=kin.seg_jdqd0, seg_jdqd1=kin.seg_jdqd1,
-            human_p=empty if h is None else h.positions,
-            human_v=empty if h is None else h.velocities,
-            human_a=empty if h is None else h.accelerations,
+            human_p=human[0], human_v=human[1], human_a=human[2],
             mass_matrix=self.sim.mass_matrix(self.q), bias=self.sim.bias(self.q, self.qd),
             q_min=lim.q_min, q_max=lim.q_max, qd_max=lim.qd_max, tau_max=lim.tau_max,
             field_min=self.safety.field_min, dt=self.dt,
             c_ddot_max=self.action_scale.c_ddot_max,
             delta_u_max=np.asarray(self.action_scale.delta_u_max),
-            m_h=self.safety.m_h, f_min=self.safety.f_min, field=self.field_eval,
+            m_h=self.safety.m_h, f_min=self.safety.f_min,
+            field=self.field_eval if self._seen is None else None,
             seg_radius=self.seg_radius if h is not None else None,
             human_bones=self.human_bones if h is not None else None,
             bone_radius=self.bone_radius if h is not None else None,
         )
+
+    def perception_bounds(self) -> PerceptionBounds | None:
+        """What the shield may rely on about the human it reads (None: the true human)."""
+        return self.perception.bounds(self.dt)
 
     def safety_state(self) -> dict[str, np.ndarray]:
         """The arrays that ``shields.field.safety_field`` takes, for the current tick."""

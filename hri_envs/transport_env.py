@@ -103,6 +103,7 @@ from hri_envs.cell import WorkCell
 from hri_envs.checks import check_env_numbers, check_jitter, check_number
 from hri_envs.core import CELL_FIELD_MIN, Rates, SafetySpec, TickRecord, TransportCore
 from hri_envs.errors import StateError
+from hri_envs.perception import Perception
 from hri_envs.sim import CameraSpec
 from hri_envs.views import (
     DEFAULT_EPISODE_TIME_S,
@@ -167,6 +168,10 @@ class CooperativeTransportEnv(gym.Env):
             unshielded runs differ by safety alone); False leaves c_dot free.
         cell: the work cell layout.
         reward_weights: weights of the reward terms.
+        perception: the person tracker between the human and the shield
+            (:class:`hri_envs.Perception`: latency, noise, drops, rate); None or
+            ``Perception()``: the shield reads the true human. The env's metrics stay on
+            the true human either way.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -191,6 +196,7 @@ class CooperativeTransportEnv(gym.Env):
         cell: WorkCell | None = None,
         reward_weights: RewardWeights | None = None,
         camera: CameraSpec | None = None,
+        perception: Perception | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -212,6 +218,7 @@ class CooperativeTransportEnv(gym.Env):
             clamp_time_scaling=clamp_time_scaling,
             gui=render_mode == "human",
             fidelity=fidelity,
+            perception=perception,
         )
         self.metadata = {**self.metadata, "render_fps": policy_hz}
         self.max_episode_time = float(max_episode_time)
@@ -259,6 +266,11 @@ class CooperativeTransportEnv(gym.Env):
     def safety_state(self) -> dict[str, np.ndarray]:
         """Arrays for ``shields.field.safety_field`` at the current tick."""
         return self.core.safety_state()
+
+    def perception_bounds(self):
+        """``shields.robust.PerceptionBounds`` of what the shield reads of the human
+        (``perception=``), or None for perfect perception (the robust shield reads it)."""
+        return self.core.perception_bounds()
 
     def set_control_filter(self, fn) -> None:
         """Install a per-control-tick action filter (used by the shields)."""
