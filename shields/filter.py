@@ -67,6 +67,8 @@ class FieldSet:
 
 
 FieldsFn = Callable[[ShieldState], FieldSet]
+#: ``ShieldState -> Clearances | None``: the capsule clearances (default shields.clearance).
+ClearancesFn = Callable[[ShieldState], "Clearances | None"]
 
 
 @dataclass(frozen=True)
@@ -187,6 +189,8 @@ class SafetyFilter:
             solve function ``ShieldQP -> x | None`` (reported as "injected") or a chain of
             ``(name, function)`` pairs, tried in order; whatever they return is checked.
         fields: ``ShieldState -> FieldSet``; default :func:`evaluate_tick_fields`.
+        clearances_fn: ``ShieldState -> Clearances | None``; default
+            :func:`shields.clearance.clearances` (the robust shield inflates them).
     """
 
     def __init__(
@@ -195,6 +199,7 @@ class SafetyFilter:
         *,
         solve: SolveFn | Sequence[tuple[str, SolveFn]] | None = None,
         fields: FieldsFn | None = None,
+        clearances_fn: ClearancesFn | None = None,
     ) -> None:
         self.params = params if params is not None else CBFParams()
         if solve is None:
@@ -207,6 +212,7 @@ class SafetyFilter:
             if not self._solvers or not all(callable(fn) for _, fn in self._solvers):
                 raise ShieldConfigError("solve must be a function or (name, function) pairs")
         self._fields = fields if fields is not None else evaluate_tick_fields
+        self._clearances = clearances_fn if clearances_fn is not None else clearances
         self._cost: dict[int, np.ndarray] = {}     # P depends only on the QP size
         self._checked_dt: float | None = None
         self._checked_field: tuple[float, float] | None = None
@@ -264,7 +270,7 @@ class SafetyFilter:
         basis = null_space_basis(state.task_jacobian)
         fs = self._fields(state)
         total, frozen, lower = (field_rate(state, f) for f in (fs.total, fs.frozen, fs.lower))
-        clr = clearances(state)
+        clr = self._clearances(state)
         rows = build_hard_rows(state, prm, basis)
         barriers = field_rows(state, total, frozen, lower, basis, prm) + clearance_rows(
             state, clr, basis, prm)

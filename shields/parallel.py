@@ -50,6 +50,8 @@ class ParallelCBFShield(ShieldHookMixin, BaseParallelWrapper, RecordConstructorA
             :class:`shields.cbf.CBFParams` may be given instead (``gamma_F=2.0``).
         solve: optional solver injection (tests, custom backends).
         timings: also put the step's wall-clock times in ``info["shield"]``.
+        robust: tighten the shield by the env's declared perception bounds (as
+            :class:`~shields.wrappers.CBFShield`'s ``robust``).
 
     Attributes:
         filter: the :class:`SafetyFilter` (its ``counts`` and ``last`` result).
@@ -67,15 +69,17 @@ class ParallelCBFShield(ShieldHookMixin, BaseParallelWrapper, RecordConstructorA
         *,
         solve: SolveFn | None = None,
         timings: bool = False,
+        robust: bool = False,
         **overrides: Any,
     ) -> None:
         check_shieldable(env.unwrapped)
         RecordConstructorArgs.__init__(
-            self, params=params, solve=solve, timings=timings, _disable_deepcopy=True,
-            **overrides,
+            self, params=params, solve=solve, timings=timings, robust=robust,
+            _disable_deepcopy=True, **overrides,
         )
         BaseParallelWrapper.__init__(self, env)
-        self.params, self.filter = make_filter(params, solve, overrides)
+        self.params, self.filter = make_filter(params, solve, overrides, env=env.unwrapped,
+                                               robust=robust)
         self.filter.check_period(control_period(env.unwrapped))
         self.record_timings = bool(timings)
         self.timings = ShieldTimings()

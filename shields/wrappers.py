@@ -30,10 +30,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils import RecordConstructorArgs
 
-from shields.errors import IncompatibleEnvError
+from shields.errors import IncompatibleEnvError, ShieldConfigError
 from shields.filter import STATUSES, SafetyFilter, ShieldReport
 from shields.params import CBFParams
 from shields.qp import SolveFn
+from shields.robust import PerceptionBounds, RobustClearances, RobustFields
 from shields.state import ControlCommand, ShieldState
 
 REQUIRED_METHODS = (
@@ -53,13 +54,37 @@ def check_shieldable(env: Any) -> None:
 
 
 def make_filter(
-    params: CBFParams | None, solve: SolveFn | None, overrides: dict[str, Any]
+    params: CBFParams | None, solve: SolveFn | None, overrides: dict[str, Any],
+    *, env: Any = None, robust: bool = False,
 ) -> tuple[CBFParams, SafetyFilter]:
-    """The wrappers' filter from ``params`` or keyword overrides of CBFParams (not both)."""
+    """The wrappers' filter from ``params`` or keyword overrides of CBFParams (not both);
+    with ``robust``, tightened by the perception bounds ``env`` declares (shields.robust)."""
     if params is not None and overrides:
         raise TypeError("give either params or keyword overrides, not both")
     params = params if params is not None else CBFParams(**overrides)
-    return params, SafetyFilter(params, solve=solve)
+    if not isinstance(robust, bool):
+        raise ShieldConfigError(f"robust must be True or False, got {robust!r}")
+    bounds = perception_bounds(env) if robust else None
+    if bounds is None or bounds.is_zero:  # perfect perception: the nominal filter, exactly
+        return params, SafetyFilter(params, solve=solve)
+    return params, SafetyFilter(params, solve=solve, fields=RobustFields(bounds),
+                                clearances_fn=RobustClearances(bounds))
+
+
+def perception_bounds(env: Any) -> PerceptionBounds | None:
+    """The bounds a shieldable env declares for what its shield reads of the human
+    (``env.perception_bounds()``; None: perfect perception)."""
+    fn = getattr(env, "perception_bounds", None)
+    if not callable(fn):
+        raise IncompatibleEnvError(
+            f"{type(env).__name__} declares no perception bounds (perception_bounds()): "
+            "the robust shield needs them")
+    bounds = fn()
+    if bounds is not None and not isinstance(bounds, PerceptionBounds):
+        raise IncompatibleEnvError(
+            f"{type(env).__name__}.perception_bounds() must return a "
+            f"shields.robust.PerceptionBounds or None, got {type(bounds).__name__}")
+    return bounds
 
 
 def control_period(env: Any) -> float:
@@ -251,6 +276,10 @@ class CBFShield(ShieldHookMixin, gym.Wrapper, RecordConstructorArgs):
         solve: optional solver injection (tests, custom backends).
         timings: also put the step's wall-clock ``solve_time_s`` and ``filter_time_s``
             in ``info["shield"]`` (then ``info`` is no longer reproducible from the seed).
+        robust: keep the guarantee for every human state consistent with what the env's
+            person tracker reports, within the bounds it declares
+            (``env.unwrapped.perception_bounds()``, docs/SHIELD.md G); with perfect
+            perception this is the nominal shield, bit for bit.
 
     Attributes:
         filter: the :class:`SafetyFilter` (its ``counts`` and ``last`` result).
@@ -268,16 +297,18 @@ class CBFShield(ShieldHookMixin, gym.Wrapper, RecordConstructorArgs):
         *,
         solve: SolveFn | None = None,
         timings: bool = False,
+        robust: bool = False,
         **overrides: Any,
     ) -> None:
         check_shieldable(env.unwrapped)
         # gym.make(wrapper.spec) rebuilds the wrapper from these (before Wrapper.__init__).
         RecordConstructorArgs.__init__(
-            self, params=params, solve=solve, timings=timings, _disable_deepcopy=True,
-            **overrides,
+            self, params=params, solve=solve, timings=timings, robust=robust,
+            _disable_deepcopy=True, **overrides,
         )
         gym.Wrapper.__init__(self, env)
-        self.params, self.filter = make_filter(params, solve, overrides)
+        self.params, self.filter = make_filter(params, solve, overrides, env=env.unwrapped,
+                                               robust=robust)
         self.filter.check_period(control_period(env.unwrapped))
         self.record_timings = bool(timings)
         self.timings = ShieldTimings()
