@@ -142,7 +142,9 @@ def margins(state: ShieldState, bounds: PerceptionBounds) -> Margins:
         delta_F pair     = r_j + m(v_il) min(2, (v_il + V_j) kappa + e_j)
         delta_F_hat pair = r_j + min(2, v_il kappa)
 
-    each summed over pairs and divided by n_o, as F-bar is (eq. 17). Their rates with
+    each summed over pairs and divided by n_o, as F-bar is (eq. 17): for every consistent
+    human, F-bar >= F-bar(p^, v^) - delta_F and, frozen, F-hat >= F-hat(p^) - delta_F_hat.
+    Their rates with
     the measurement held are affine in the endpoint accelerations (through v_il and
     m(v_il)) plus a drift (through d in kappa): the ``W0, W1, w`` of :class:`Margins`.
     """
@@ -150,7 +152,7 @@ def margins(state: ShieldState, bounds: PerceptionBounds) -> Margins:
     r = bounds.position[None, None]
     measured = np.linalg.norm(state.human_v, axis=1)
     # V_j: no faster than the bound, nor than measured plus error; e_j: no larger than
-    # |v - v^| <= V_j + |v^_j| allows
+    # |v - v^| <= V_j + |v^_j| allows (R1)
     speed_h = np.minimum(bounds.speed, measured + bounds.velocity)
     e = np.minimum(bounds.velocity, speed_h + measured)[None, None]
     V = speed_h[None, None]
@@ -197,9 +199,17 @@ def tighten(fe, margin: float, m_W0: np.ndarray, m_W1: np.ndarray, m_w: float) -
 
 
 class RobustFields:
-    """``FieldsFn`` of shields.filter for the robust shield: the nominal three fields at
-    the measurement, each lowered by its margin (F-bar and its robots' share by delta_F,
-    F-hat by delta_F_hat), value and rate."""
+    """``FieldsFn`` of shields.filter for the robust shield (docs/SHIELD.md, R5).
+
+    F-bar_l = F-bar(p^, v^) - delta_F and F-hat_l = F-hat(p^) - delta_F_hat, values and
+    rates. The robots' row (31r) keeps F-bar_l as it evolves while the frame is held
+    (p^, v^ fixed): the field's rate less the measured human's positional share
+    H_p = dF/dp_o . v^ and less delta_F's rate; the total row (31) and the approach
+    test keep H_p in.
+    """
+
+    #: m, step of the central difference of F-bar along v^ that gives H_p
+    STEP = 1e-4
 
     def __init__(self, bounds: PerceptionBounds) -> None:
         self.bounds = bounds
@@ -213,8 +223,27 @@ class RobustFields:
         _check_points(state, self.bounds)
         m = margins(state, self.bounds)
         field = (m.field, m.field_W0, m.field_W1, m.field_w)
-        return FieldSet(tighten(fs.total, *field), tighten(fs.frozen, *field),
+        total = tighten(fs.total, *field)
+        held = replace(total, w=total.w - positional_share(state, self.STEP))
+        return FieldSet(total, held,
                         tighten(fs.lower, m.lower, m.lower_W0, m.lower_W1, m.lower_w))
+
+
+def positional_share(state: ShieldState, step: float) -> float:
+    """dF-bar/dp_o . v^: the part of the field's rate due to the human's points moving
+    at v^ (central difference of F-bar(p^ + h v^, v^) in h; exact up to O(h^2))."""
+    from shields.field import evaluate_field
+
+    v = state.human_v
+    if not np.any(v):
+        return 0.0
+
+    def at(h: float) -> float:
+        return float(evaluate_field(state.seg_p0, state.seg_p1, state.seg_v0, state.seg_v1,
+                                    state.human_p + h * v, v, np.zeros_like(v),
+                                    m_h=state.m_h, f_min=state.f_min).value)
+
+    return (at(step) - at(-step)) / (2.0 * step)
 
 
 class RobustClearances:
