@@ -77,21 +77,23 @@ def test_the_margins_bound_every_consistent_human(robot_speed, r, e):
     assert worst < 0.97   # the sampled humans come near the bound somewhere
 
 
+def _moved_margins(s: dict, a0: np.ndarray, a1: np.ndarray, t: float,
+                   b: PerceptionBounds):
+    """The margins after the robots move for t s at endpoint accelerations a0, a1."""
+    moved = {**s, "seg_p0": s["seg_p0"] + s["seg_v0"] * t + 0.5 * a0 * t * t,
+             "seg_p1": s["seg_p1"] + s["seg_v1"] * t + 0.5 * a1 * t * t,
+             "seg_v0": s["seg_v0"] + a0 * t, "seg_v1": s["seg_v1"] + a1 * t}
+    return margins(random_state(np.random.default_rng(0), **moved), b)
+
+
 def test_the_margins_rates_are_their_finite_differences():
     rng = np.random.default_rng(3)
     b = bounds(0.25, 0.8)
+    h = 1e-6
     for speed in (0.05, 0.5):
         s = scene(rng, speed)
         a0, a1 = rng.normal(size=(3, 8, 3)), rng.normal(size=(3, 8, 3))
-        h = 1e-6
-
-        def at(t: float):
-            moved = {**s, "seg_p0": s["seg_p0"] + s["seg_v0"] * t + 0.5 * a0 * t * t,
-                     "seg_p1": s["seg_p1"] + s["seg_v1"] * t + 0.5 * a1 * t * t,
-                     "seg_v0": s["seg_v0"] + a0 * t, "seg_v1": s["seg_v1"] + a1 * t}
-            return margins(random_state(np.random.default_rng(0), **moved), b)
-
-        m0, m1 = at(0.0), at(h)
+        m0, m1 = _moved_margins(s, a0, a1, 0.0, b), _moved_margins(s, a0, a1, h, b)
         rate_f = np.sum(m0.field_W0 * a0) + np.sum(m0.field_W1 * a1) + m0.field_w
         rate_l = np.sum(m0.lower_W0 * a0) + np.sum(m0.lower_W1 * a1) + m0.lower_w
         assert (m1.field - m0.field) / h == pytest.approx(rate_f, rel=1e-3, abs=1e-4)
