@@ -406,18 +406,20 @@ class TransportCore:
             here = np.asarray(move.target)
         return windows
 
-    def shield_state(self) -> ShieldState:
-        """The current tick's ShieldState (shields/state.py)."""
+    def shield_state(self, *, true_human: bool = False) -> ShieldState:
+        """The current tick's ShieldState (shields/state.py): the human as the tracker
+        reports it (``perception``), or, with ``true_human``, as it is (the env's metrics)."""
         if not self._ready:
             raise StateError("call reset() before asking for the shield state")
         kin, h, lim = self.kin, self._human_state, self.limits
         empty = np.zeros((0, 3))
+        seen = None if true_human else self._seen
         if h is None:
             human = (empty, empty, empty)
-        elif self._seen is None:
+        elif seen is None:
             human = (h.positions, h.velocities, h.accelerations)
         else:
-            human = self._seen  # the tracker's: the shield evaluates its own field
+            human = seen  # the tracker's: the shield evaluates its own field
         return ShieldState(
             q=self.q, qd=self.qd, c=self.c, c_dot=self.c_dot,
             clik_a=self._clik.a, clik_b=self._clik.b, task_jacobian=self.pose.jacobian,
@@ -431,7 +433,7 @@ class TransportCore:
             c_ddot_max=self.action_scale.c_ddot_max,
             delta_u_max=np.asarray(self.action_scale.delta_u_max),
             m_h=self.safety.m_h, f_min=self.safety.f_min,
-            field=self.field_eval if self._seen is None else None,
+            field=self.field_eval if seen is None else None,
             seg_radius=self.seg_radius if h is not None else None,
             human_bones=self.human_bones if h is not None else None,
             bone_radius=self.bone_radius if h is not None else None,

@@ -59,7 +59,7 @@ def ssm_params(core) -> SSMParams:
 def measure(core) -> SSMSample:
     """The SSM sample of ``core``'s present state (the end of its last tick)."""
     p = ssm_params(core)
-    state = core.shield_state()
+    state = core.shield_state(true_human=True)  # a metric: the true human, not the tracker's
     sep = protective_separation(state, p, brake=protective_brake(state, p.torque_margin))
     distance = float(core.min_distance)
     margin = distance - sep.total if math.isfinite(distance) else math.inf

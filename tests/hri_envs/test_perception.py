@@ -129,6 +129,7 @@ def test_the_env_degrades_what_the_shield_reads_and_keeps_its_metrics_true():
             *_, info_b = seen.step(action)
             assert info_a["safety_field"] == info_b["safety_field"]
             assert info_a["min_distance"] == info_b["min_distance"]
+            assert info_a["ssm_margin"] == info_b["ssm_margin"]
         state = seen.unwrapped.shield_state()
         truth = seen.unwrapped.core.human_state
         assert state.field is None and not np.any(state.human_a)
