@@ -1,6 +1,6 @@
 """The shield behind a person tracker: latency x noise, the present shield vs the robust one.
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_perception.py [--jobs 2] [--quick]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_perception.py [--jobs 2] [--quick] [--replot]
 
 For every scenario (the paper's first encounter and scripted stress humans of
 tests/shields/shield_scenarios.py), every latency and noise of the grid, a 30 Hz
@@ -137,6 +137,8 @@ def figure(rows: list[dict], path: Path) -> None:
         if perfect:
             axes[1, col].axhline(perfect[0]["delay"], color="0.5", lw=0.8,
                                  label="perfect perception")
+        top = max([r["robot_caused"] for r in rows if r["scenario"] == name] + [4])
+        axes[0, col].set_ylim(-0.05 * top, 1.1 * top)   # an all-zero panel reads as zero
         axes[0, col].set_title(name)
         axes[1, col].set_xlabel("latency (ms), 30 Hz tracker, 5 % drops")
     axes[0, 0].set_ylabel("robot-caused violation ticks\n(true human)")
@@ -154,7 +156,14 @@ def main() -> None:
     ap.add_argument("--scenarios", nargs="+", default=list(SCENARIO_NAMES))
     ap.add_argument("--quick", action="store_true", help="latency 0/0.1 s, noise 0/2 cm")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--replot", action="store_true",
+                    help="redraw the table and figure from the --out summary.json")
     args = ap.parse_args()
+    if args.replot:
+        rows = json.loads((args.out / "summary.json").read_text())["runs"]
+        print(table(rows))
+        figure(rows, args.out / "perception.png")
+        return
     latencies, noises = ((0.0, 0.1), (0.0, 0.02)) if args.quick else (LATENCIES, NOISES)
     todo = jobs(args.scenarios, latencies, noises)
     start = time.perf_counter()
