@@ -171,8 +171,10 @@ class Tracker:
         still = np.array(positions, dtype=float)
         # delivered frames (capture tick, positions), newest last. The reset pose counts
         # as seen one baseline before tick 0: the human stood there (it starts at rest).
+        # enough frames to reach one baseline plus the longest hold back (one per tick)
+        keep = self._window + self._gap * (1 + self.perception.max_drops) + 2
         self._frames: deque[tuple[int, np.ndarray]] = deque([(-self._window, still)],
-                                                            maxlen=64)
+                                                            maxlen=keep)
         self.last_capture = -self._window
 
     def observe(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -110,11 +110,11 @@ class Margins:
 
 
 def pair_geometry(state: ShieldState) -> tuple[np.ndarray, ...]:
-    """Per (robot, segment, point): closest parameter s*, distance d, rate of d with the
-    human held, and per segment its faster endpoint's speed and unit velocity.
+    """Per (robot, segment, point): the closest distance d and its rate with the human
+    held; per segment its faster endpoint's speed, which endpoint, and its direction.
 
-    Returns (s (N, L, n_o), d, d_dot, unit normal (N, L, n_o, 3), speed (N, L),
-    is_end1 (N, L) bool, direction (N, L, 3)).
+    Returns (d (N, L, n_o), d_dot (N, L, n_o), speed (N, L), is_end1 (N, L) bool,
+    direction (N, L, 3)).
     """
     p0, p1 = state.seg_p0[:, :, None], state.seg_p1[:, :, None]
     q = state.human_p[None, None]
@@ -129,7 +129,7 @@ def pair_geometry(state: ShieldState) -> tuple[np.ndarray, ...]:
     speed = np.where(is_end1, sp1, sp0)
     vel = np.where(is_end1[..., None], state.seg_v1, state.seg_v0)
     direction = vel / np.maximum(speed, 1e-12)[..., None]
-    return s, d, d_dot, normal, speed, is_end1, direction
+    return d, d_dot, speed, is_end1, direction
 
 
 def margins(state: ShieldState, bounds: PerceptionBounds) -> Margins:
@@ -156,7 +156,7 @@ def margins(state: ShieldState, bounds: PerceptionBounds) -> Margins:
     speed_h = np.minimum(bounds.speed, measured + bounds.velocity)
     e = np.minimum(bounds.velocity, speed_h + measured)[None, None]
     V = speed_h[None, None]
-    _, d, d_dot, _, v_seg, is_end1, direction = pair_geometry(state)
+    d, d_dot, v_seg, is_end1, direction = pair_geometry(state)
     d_safe = np.maximum(d, 1e-12)
     open_k = r < d_safe                          # kappa unclipped
     kappa = np.where(open_k, 2.0 * r / d_safe, 2.0)
