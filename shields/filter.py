@@ -82,6 +82,8 @@ class FieldSet:
 
 
 FieldsFn = Callable[[ShieldState], FieldSet]
+#: ``ShieldState -> Clearances | None``: the capsule clearances (default shields.clearance).
+ClearancesFn = Callable[[ShieldState], "Clearances | None"]
 
 
 @dataclass(frozen=True)
@@ -224,9 +226,13 @@ class SafetyFilter:
             solve function ``ShieldQP -> x | None`` (reported as "injected") or a chain of
             ``(name, function)`` pairs, tried in order; whatever they return is checked.
         fields: ``ShieldState -> FieldSet``; default :func:`evaluate_tick_fields`.
+        clearances_fn: ``ShieldState -> Clearances | None``; default
+            :func:`shields.clearance.clearances` (the robust shield inflates them).
         backend: "numba" (the default: shields.tick_kernel, one compiled call for the
             rows, the clearances, the brake and the approach numbers) or "numpy" (the
-            reference, which the tests hold the compiled path to). Without numba, numpy.
+            reference, which the tests hold the compiled path to). Without numba, or
+            with a ``clearances_fn`` of one's own (the kernel computes the default
+            clearances itself), numpy.
     """
 
     def __init__(
@@ -235,11 +241,12 @@ class SafetyFilter:
         *,
         solve: SolveFn | Sequence[tuple[str, SolveFn]] | None = None,
         fields: FieldsFn | None = None,
+        clearances_fn: ClearancesFn | None = None,
         backend: str = "numba",
     ) -> None:
         if backend not in BACKENDS:
             raise ShieldConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
-        self.backend = backend if _tick is not None else "numpy"
+        self.backend = backend if _tick is not None and clearances_fn is None else "numpy"
         self.params = params if params is not None else CBFParams()
         if solve is None:
             self._solvers: list[tuple[str, SolveFn]] = [
@@ -251,6 +258,7 @@ class SafetyFilter:
             if not self._solvers or not all(callable(fn) for _, fn in self._solvers):
                 raise ShieldConfigError("solve must be a function or (name, function) pairs")
         self._fields = fields if fields is not None else evaluate_tick_fields
+        self._clearances = clearances_fn if clearances_fn is not None else clearances
         self._cost: dict[int, np.ndarray] = {}     # P depends only on the QP size
         self._checked_dt: float | None = None
         self._checked_field: tuple[float, float] | None = None
@@ -325,7 +333,7 @@ class SafetyFilter:
         basis = null_space_basis(state.task_jacobian)
         fs = self._fields(state)
         total, frozen, lower = (field_rate(state, f) for f in (fs.total, fs.frozen, fs.lower))
-        clr = clearances(state)
+        clr = self._clearances(state)
         rows = build_hard_rows(state, prm, basis)
         barriers = field_rows(state, total, frozen, lower, basis, prm) + clearance_rows(
             state, clr, basis, prm)
