@@ -20,22 +20,14 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecEnv
 
-ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
-
-# Fixed observation scales (divide) per slice of the CooperativeTransport-v0 layout
-# (hri_envs.transport_env): everything of order 1 for the MLP, inside the policy, so
-# a saved model runs on raw env observations with nothing but ``PPO.load``.
-OBS_SCALE_SLICES: tuple[tuple[int, int, float], ...] = (
-    (0, 18, 1.0),  # arm joints (rad)
-    (18, 24, 1.0),  # platform x, y relative to the load centroid (m)
-    (24, 48, 1.0),  # joint velocities
-    (48, 50, 1.0),  # c / T, c_dot
-    (50, 68, 50.0),  # tracking error (mm, mrad)
-    (68, 113, 3.0),  # human points relative to the load centroid (m)
-    (113, 115, 1.0),  # human pelvis velocity (m/s)
-    (115, 119, 3.0),  # safety margin and per-robot field ratios (clipped to <= 10)
+from agents.obs_scaling import (  # noqa: F401  (re-exported: saved models name these)
+    OBS_CLIP,
+    OBS_SCALE_SLICES,
+    TRANSPORT_OBS_SHAPE,
+    transport_obs_scale,
 )
-OBS_CLIP = 10.0  # scaled observations are clipped to +-OBS_CLIP
+
+ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
 
 # PPO's initial Gaussian has std exp(LOG_STD_INIT) around a near-zero mean. A zero
 # action holds c_dot = 1 (the nominal plan) and delta_u = 0, so a small initial
@@ -60,15 +52,6 @@ SAC_DEFAULTS: dict[str, Any] = {
     "policy_kwargs": {"net_arch": [256, 256]},
 }
 ALGO_DEFAULTS: dict[str, dict[str, Any]] = {"ppo": PPO_DEFAULTS, "sac": SAC_DEFAULTS}
-TRANSPORT_OBS_SHAPE = (OBS_SCALE_SLICES[-1][1],)
-
-
-def transport_obs_scale() -> tuple[float, ...]:
-    """The per-entry divisors of :data:`OBS_SCALE_SLICES` as one tuple (length 119)."""
-    scale = np.ones(TRANSPORT_OBS_SHAPE[0])
-    for start, stop, value in OBS_SCALE_SLICES:
-        scale[start:stop] = value
-    return tuple(float(v) for v in scale)
 
 
 class ScaledObservation(BaseFeaturesExtractor):

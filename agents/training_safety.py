@@ -6,7 +6,8 @@ training step's ``info`` (``violation_ticks``, ``robot_caused_violation_ticks``,
 Monitor's ``info["episode"]``) and writes one row of cumulative counts to
 ``training_safety.csv`` per rollout (on-policy algorithms such as PPO) or every
 ``log_freq`` steps (off-policy algorithms such as SAC). The same numbers go to
-the SB3 logger under ``safety/`` (stdout, csv, TensorBoard).
+the SB3 logger under ``safety/`` (stdout, csv, TensorBoard). The counts and the
+columns are :mod:`agents.safety_tally`'s (shared with the RLlib engine).
 
 :func:`read_training_safety` reads the csv back; :func:`plot_training_comparison`
 draws return and violations against timesteps for a shielded and an unshielded
@@ -18,123 +19,23 @@ from __future__ import annotations
 import csv
 import math
 import os
-from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
-from shields.filter import STATUSES
-
-SAFETY_CSV = "training_safety.csv"
-RECENT_EPISODES = 20  # window of the "recent" return / task progress columns
-CORRECTION_TOL = 1e-6  # a step whose shield correction exceeds this counts as an intervention
-DEFAULT_LOG_FREQ = 1000  # steps between rows for off-policy algorithms
-COLUMNS: tuple[str, ...] = (
-    "timesteps",
-    "episodes",
-    "mean_return",
-    "recent_return",
-    "recent_task_progress",
-    "violation_ticks",
-    "robot_caused_violation_ticks",
-    "unavoidable_violation_ticks",
-    "cost_steps",
-    "contacts",
-    "moving_contact_ticks",
-    "shield_steps",
-    "intervention_steps",
-    *(f"status_{s}" for s in STATUSES),
-    "mean_correction",
+from agents.safety_tally import (  # noqa: F401  (re-exported: this module's API before)
+    COLUMNS,
+    CORRECTION_TOL,
+    RECENT_EPISODES,
+    SAFETY_CSV,
+    SafetyTally,
+    read_training_safety,
 )
 
-
-@dataclass
-class SafetyTally:
-    """Cumulative safety counts of a training run (all envs together)."""
-
-    steps: int = 0
-    episodes: int = 0
-    return_sum: float = 0.0
-    violation_ticks: int = 0
-    robot_caused_violation_ticks: int = 0
-    unavoidable_violation_ticks: int = 0
-    cost_steps: int = 0
-    contacts: int = 0
-    moving_contact_ticks: int = 0
-    shield_steps: int = 0
-    intervention_steps: int = 0
-    correction_sum: float = 0.0
-    status_counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(STATUSES, 0))
-    recent_returns: deque = field(default_factory=lambda: deque(maxlen=RECENT_EPISODES))
-    recent_progress: deque = field(default_factory=lambda: deque(maxlen=RECENT_EPISODES))
-
-    def add_step(self, info: dict[str, Any]) -> None:
-        """Fold one env step's ``info`` into the tally."""
-        self.steps += 1
-        self.violation_ticks += int(info.get("violation_ticks", 0))
-        self.robot_caused_violation_ticks += int(info.get("robot_caused_violation_ticks", 0))
-        self.unavoidable_violation_ticks += int(info.get("unavoidable_violation_ticks", 0))
-        self.cost_steps += int(info.get("cost", 0.0) > 0.0)
-        self.contacts += int(bool(info.get("contact", False)))
-        self.moving_contact_ticks += int(info.get("moving_contact_ticks", 0))
-        shield = info.get("shield")
-        if shield is not None:
-            self._add_shield(shield)
-        episode = info.get("episode")
-        if episode is not None:
-            self.episodes += 1
-            self.return_sum += float(episode["r"])
-            self.recent_returns.append(float(episode["r"]))
-            self.recent_progress.append(float(info.get("task_progress", math.nan)))
-
-    def _add_shield(self, shield: dict[str, Any]) -> None:
-        self.shield_steps += 1
-        correction = float(shield.get("correction", 0.0))
-        self.correction_sum += correction
-        self.intervention_steps += int(correction > CORRECTION_TOL)
-        for status, count in shield.get("status_counts", {}).items():
-            self.status_counts[status] = self.status_counts.get(status, 0) + int(count)
-
-    @property
-    def mean_return(self) -> float:
-        """Mean return of every finished episode so far (NaN before the first)."""
-        return self.return_sum / self.episodes if self.episodes else math.nan
-
-    @property
-    def recent_return(self) -> float:
-        """Mean return of the last :data:`RECENT_EPISODES` episodes (NaN before the first)."""
-        return float(np.mean(self.recent_returns)) if self.recent_returns else math.nan
-
-    @property
-    def mean_correction(self) -> float:
-        """Mean per-step shield correction (NaN without a shield)."""
-        return self.correction_sum / self.shield_steps if self.shield_steps else math.nan
-
-    def row(self, timesteps: int) -> dict[str, float | int]:
-        """One csv row (see :data:`COLUMNS`)."""
-        progress = float(np.mean(self.recent_progress)) if self.recent_progress else math.nan
-        return {
-            "timesteps": int(timesteps),
-            "episodes": self.episodes,
-            "mean_return": self.mean_return,
-            "recent_return": self.recent_return,
-            "recent_task_progress": progress,
-            "violation_ticks": self.violation_ticks,
-            "robot_caused_violation_ticks": self.robot_caused_violation_ticks,
-            "unavoidable_violation_ticks": self.unavoidable_violation_ticks,
-            "cost_steps": self.cost_steps,
-            "contacts": self.contacts,
-            "moving_contact_ticks": self.moving_contact_ticks,
-            "shield_steps": self.shield_steps,
-            "intervention_steps": self.intervention_steps,
-            **{f"status_{s}": self.status_counts.get(s, 0) for s in STATUSES},
-            "mean_correction": self.mean_correction,
-        }
+DEFAULT_LOG_FREQ = 1000  # steps between rows for off-policy algorithms
 
 
 class SafetyCallback(BaseCallback):
@@ -191,15 +92,6 @@ class SafetyCallback(BaseCallback):
             value = row[key]
             if not (isinstance(value, float) and math.isnan(value)):
                 self.logger.record(f"safety/{key}", value)
-
-
-def read_training_safety(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
-    """Read a ``training_safety.csv`` into column name -> float array."""
-    with Path(path).open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    if not rows:
-        raise ValueError(f"{path} has no rows")
-    return {name: np.array([float(r[name]) for r in rows]) for name in rows[0]}
 
 
 def plot_training_comparison(
