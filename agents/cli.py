@@ -110,7 +110,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_compare(args: argparse.Namespace) -> int:
     from agents.output import prepare_out_dir
 
-    if args.human is not None:
+    if args.human is not None and not args.human.startswith("rllib:"):
         _require_rl("compare --human")
     out = prepare_out_dir(args.out)
     _load_simulator_quietly()
@@ -182,7 +182,11 @@ def cmd_render(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     from agents.errors import InputError
     from agents.output import prepare_out_dir
+    from agents.rllib_cli import check_engine_options, cmd_train_rllib
 
+    check_engine_options(args)
+    if args.engine == "rllib":
+        return cmd_train_rllib(args)
     _require_rl("train")
     out = prepare_out_dir(args.out)
     _load_simulator_quietly()
@@ -230,6 +234,7 @@ def cmd_train_human(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     """The ``hri`` parser with its subcommands."""
     from agents.render import DEFAULT_DURATION_S, FORMATS
+    from agents.rllib_cli import add_rllib_arguments
 
     def common(what_seeds: str) -> list[OneLineParser]:
         """--out, --seed (its help says what it seeds) and --no-progress."""
@@ -269,17 +274,19 @@ def build_parser() -> argparse.ArgumentParser:
         "compare.png to --out and print means with 95 % bootstrap CIs.",
     )
     cmp_.add_argument("--policy", default="paper", metavar="POLICY",
-                      help="paper, random, adversarial, or the path of a stable-baselines3 "
-                      "PPO/SAC model .zip (the rl extra) (default: paper)")
+                      help="paper, random, adversarial, the path of a stable-baselines3 "
+                      "PPO/SAC model .zip (the rl extra), or rllib:DIR, the robot and "
+                      "scaler policies of `hri train --engine rllib --out DIR` (the rllib "
+                      "extra) (default: paper)")
     cmp_.add_argument("--episodes", type=positive_int, default=10, metavar="N",
                       help="paired episodes (default: 10)")
     cmp_.add_argument("--duration", type=positive_seconds, metavar="SECONDS",
                       help="truncate every episode after this many simulated seconds "
                       "(default: 150)")
     cmp_.add_argument("--human", metavar="PATH",
-                      help="a learned human (hri train-human): evaluate the policy against "
-                      "it and the scripted human, shielded and unshielded (needs the rl "
-                      "extra)")
+                      help="a learned human (hri train-human; or rllib:DIR, the human of a "
+                      "self-play run): evaluate the policy against it and the scripted "
+                      "human, shielded and unshielded (needs the rl or rllib extra)")
     cmp_.add_argument("--terminate-on-contact", action="store_true",
                       help="end an episode when the human touches a robot")
     cmp_.set_defaults(handler=cmd_compare)
@@ -303,7 +310,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="train a PPO/SAC agent behind the shield",
         description="Train a stable-baselines3 agent on CooperativeTransport-v0 with the "
         "shield inside every env (or without it); write the model, checkpoints, logs and "
-        "training_safety.csv to --out. Needs the rl extra: pip install 'hri-envs[rl]'.",
+        "training_safety.csv to --out. Needs the rl extra: pip install 'hri-envs[rl]'. "
+        "With --engine rllib: multi-agent PPO (robots, scaler, optionally the human) on Ray "
+        "RLlib behind the shield in every env runner (the rllib extra).",
     )
     tra.add_argument("--algo", choices=("ppo", "sac"), default="ppo",
                      help="the stable-baselines3 algorithm (default: ppo)")
@@ -316,6 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
     tra.add_argument("--no-residual", action="store_true",
                      help="the agent's action is the env action (default: it is added to the "
                           "paper's controller's, so training starts from the baseline)")
+    add_rllib_arguments(tra, positive_int)
     tra.set_defaults(handler=cmd_train)
 
     hum = sub.add_parser(

@@ -75,7 +75,8 @@ def load_sb3_model(path: Path) -> Policy:
 
 
 def resolve_policy(spec: str) -> PolicySpec:
-    """``paper``, ``random``, ``adversarial`` or the path of a saved SB3 PPO/SAC model.
+    """``paper``, ``random``, ``adversarial``, the path of a saved SB3 PPO/SAC model, or
+    ``rllib:DIR`` (an ``hri train --engine rllib`` run).
 
     Raises:
         InputError: an unknown name, a missing or unloadable model file.
@@ -88,6 +89,11 @@ def resolve_policy(spec: str) -> PolicySpec:
         return PolicySpec("random", lambda seed: RandomPolicy(seed=seed))
     if spec == "adversarial":
         return PolicySpec("adversarial", lambda seed: AdversarialPolicy())
+    if spec.startswith("rllib:"):  # an RLlib run's robot + scaler policies (agents.rllib_policy)
+        from agents.rllib_policy import load_rllib_policy
+
+        team = load_rllib_policy(spec)
+        return PolicySpec(spec, lambda seed: team)
     if not _looks_like_path(spec):
         raise InputError(
             f"unknown policy {spec!r}: choose {', '.join(BUILTIN_POLICIES)} "

@@ -230,7 +230,12 @@ class HumanEvaluation:
 
 
 def load_human(model_path: str | Path):
-    """A saved human (``human_model.zip`` or its directory) as an SB3 PPO model."""
+    """A saved human (``human_model.zip`` or its directory) as an SB3 PPO model; or
+    ``rllib:DIR``, the learned human of an RLlib self-play run (agents.rllib_policy)."""
+    if str(model_path).startswith("rllib:"):
+        from agents.rllib_policy import load_rllib_human
+
+        return load_rllib_human(str(model_path))
     from stable_baselines3 import PPO
 
     path = Path(model_path)
