@@ -335,6 +335,8 @@ def train_rllib(
     except OSError as exc:
         raise InputError(f"cannot create out_dir {str(out)!r}: {exc.strerror}") from exc
 
+    if address is not None:  # first: an unreachable cluster fails in a second, not after the env
+        check_reachable(address)
     check_env(settings)
     import ray
     from ray.tune.registry import register_env
