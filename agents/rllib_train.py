@@ -14,7 +14,8 @@ RLlib's metrics logger, and the driver adds the runners' per-iteration sums to o
                             the modules under checkpoint/learner_group/learner/rl_module/)
     run.json                the env settings and policies (read by agents.rllib_policy)
     training_safety.csv     one row of cumulative counts per iteration (SB3's columns,
-                            agents.safety_tally.COLUMNS, then iteration, env_steps_per_s)
+                            agents.safety_tally.COLUMNS), then the iteration's number,
+                            env steps/s, and CPU seconds of the runners and the driver
 
 Example::
 
@@ -58,7 +59,10 @@ from agents.safety_tally import COLUMNS, COUNT_KEYS, SAFETY_CSV, SafetyTally, st
 
 METRICS_KEY = "hri_safety"  # the runners' safety metrics: result["env_runners"][METRICS_KEY]
 EPISODE_RETURNS, EPISODE_PROGRESS = "episode_team_return", "episode_task_progress"
-CSV_COLUMNS: tuple[str, ...] = (*COLUMNS, "iteration", "env_steps_per_s")
+RUNNER_CPU = "runner_cpu_s"  # CPU seconds the runners spent (stepping, acting, syncing)
+# per iteration: wall-clock rate, runners' CPU (all together), the driver's (its learner)
+CSV_COLUMNS: tuple[str, ...] = (*COLUMNS, "iteration", "env_steps_per_s", RUNNER_CPU,
+                                "driver_cpu_s")
 DEFAULT_TRAIN_BATCH = 2000  # env steps per iteration (all runners together)
 DEFAULT_MINIBATCH = 256
 DEFAULT_EPOCHS = 10
@@ -75,12 +79,20 @@ class SafetyMetrics(RLlibCallback):
     agents' infos carry the same safety keys) under ``METRICS_KEY`` with
     ``reduce="sum"``: RLlib sums them over the iteration and over the runners. Each
     finished episode logs its team return and final task progress as an item series.
+    The runner's CPU time between steps is summed too: unlike wall time it does not
+    depend on what else shares the cores, so it prices an env step for scaling out.
     """
+
+    _cpu: float | None = None  # this runner's process_time() at its previous step
 
     def on_episode_step(self, *, episode, metrics_logger=None, **kwargs) -> None:
         info = _scaler_info(episode)
         if info is None or metrics_logger is None:
             return
+        now = time.process_time()
+        if self._cpu is not None:
+            metrics_logger.log_value((METRICS_KEY, RUNNER_CPU), now - self._cpu, reduce="sum")
+        self._cpu = now
         for key, value in step_counts(info).items():
             metrics_logger.log_value((METRICS_KEY, key), value, reduce="sum")
         end = info.get("episode")
@@ -395,9 +407,9 @@ def _train_loop(algo, out: Path, timesteps: int, checkpoint_every: int,
     sampled, iteration, wall = 0, 0, 0.0
     saved_at = -1
     while sampled < timesteps:
-        start = time.perf_counter()
-        result = algo.train()
-        elapsed = time.perf_counter() - start
+        start, cpu = time.perf_counter(), time.process_time()
+        result = algo.train()  # the learner updates in this process (num_learners=0)
+        elapsed, driver_cpu = time.perf_counter() - start, time.process_time() - cpu
         wall += elapsed
         iteration += 1
         runners = result.get(ENV_RUNNER_RESULTS, {})
@@ -405,7 +417,9 @@ def _train_loop(algo, out: Path, timesteps: int, checkpoint_every: int,
         sampled = int(runners.get(NUM_ENV_STEPS_SAMPLED_LIFETIME, sampled))
         fold_iteration(tally, runners.get(METRICS_KEY, {}))
         row = {**tally.row(sampled), "iteration": iteration,
-               "env_steps_per_s": (sampled - before) / elapsed if elapsed > 0 else math.nan}
+               "env_steps_per_s": (sampled - before) / elapsed if elapsed > 0 else math.nan,
+               RUNNER_CPU: float(runners.get(METRICS_KEY, {}).get(RUNNER_CPU, math.nan)),
+               "driver_cpu_s": driver_cpu}
         with csv_path.open("a", newline="") as fh:
             csv.DictWriter(fh, fieldnames=list(CSV_COLUMNS)).writerow(row)
         if progress is not None:

@@ -73,6 +73,8 @@ def test_the_safety_csv_counts_every_step_of_both_runners(run):
     assert tally.episodes == result.timesteps // EPISODE_STEPS
     assert int(written[-1]["episodes"]) == tally.episodes
     assert np.isfinite(float(written[-1]["recent_return"]))
+    for row in written:  # what an iteration cost: both runners' CPU, the learner's
+        assert float(row["runner_cpu_s"]) > 0.0 and float(row["driver_cpu_s"]) > 0.0
     assert 0.0 <= float(written[-1]["recent_task_progress"]) <= 1.0
 
 
