@@ -65,6 +65,14 @@ key                               content
                                   0.01 m/s or rad/s (DESIGN.md 5)
 ``robots_stopped``                every joint speed <= 0.01 at the end of the step
 ``protective_stop_ticks``         ticks on which a shield's protective stop acted
+``ssm_separation``                ISO/TS 15066 protective separation distance S_p at the
+                                  last tick (m; hri_envs.ssm_metric, shields.SSMParams)
+``ssm_margin``                    min over the ticks of min_distance - S_p (m)
+``ssm_violation``                 whether any tick had min_distance < S_p
+``ssm_violation_ticks``           number of such ticks
+``ssm_moving_violation_ticks``    those of them with some joint faster than 0.01
+``ssm_terms``                     S_p's terms at the last tick (s_h, s_r, s_s, intrusion,
+                                  uncertainties, reaction and stop time, speeds)
 ``joint_positions``               q (N, 8) at the end of the step
 ``joint_velocities``              qd (N, 8) at the end of the step
 ``joint_accelerations``           measured qdd (N, 8), mean over the last tick
@@ -103,6 +111,7 @@ from hri_envs.cell import WorkCell
 from hri_envs.checks import check_env_numbers, check_jitter, check_number
 from hri_envs.core import CELL_FIELD_MIN, Rates, SafetySpec, TickRecord, TransportCore
 from hri_envs.errors import StateError
+from hri_envs.perception import Perception
 from hri_envs.sim import CameraSpec
 from hri_envs.views import (
     DEFAULT_EPISODE_TIME_S,
@@ -167,6 +176,10 @@ class CooperativeTransportEnv(gym.Env):
             unshielded runs differ by safety alone); False leaves c_dot free.
         cell: the work cell layout.
         reward_weights: weights of the reward terms.
+        perception: the person tracker between the human and the shield
+            (:class:`hri_envs.Perception`: latency, noise, drops, rate); None or
+            ``Perception()``: the shield reads the true human. The env's metrics stay on
+            the true human either way.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -191,6 +204,7 @@ class CooperativeTransportEnv(gym.Env):
         cell: WorkCell | None = None,
         reward_weights: RewardWeights | None = None,
         camera: CameraSpec | None = None,
+        perception: Perception | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -212,6 +226,7 @@ class CooperativeTransportEnv(gym.Env):
             clamp_time_scaling=clamp_time_scaling,
             gui=render_mode == "human",
             fidelity=fidelity,
+            perception=perception,
         )
         self.metadata = {**self.metadata, "render_fps": policy_hz}
         self.max_episode_time = float(max_episode_time)
@@ -259,6 +274,11 @@ class CooperativeTransportEnv(gym.Env):
     def safety_state(self) -> dict[str, np.ndarray]:
         """Arrays for ``shields.field.safety_field`` at the current tick."""
         return self.core.safety_state()
+
+    def perception_bounds(self):
+        """``shields.robust.PerceptionBounds`` of what the shield reads of the human
+        (``perception=``), or None for perfect perception (the robust shield reads it)."""
+        return self.core.perception_bounds()
 
     def set_control_filter(self, fn) -> None:
         """Install a per-control-tick action filter (used by the shields)."""
