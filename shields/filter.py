@@ -556,38 +556,33 @@ class SafetyFilter:
         if builder.blocked:
             return None, None, "no input can meet " + ", ".join(builder.blocked), False, \
                 math.inf
-        errors = []
-        none_count = 0
-        for name, solve in self._solvers:
-            try:
-                if type(solve) is DaqpSolve:
-                    x = work.x0.copy() if holds else solve.solve_compact(*builder.compact())
-                else:
-                    x = solve(builder())
-            except Exception as exc:  # noqa: BLE001 - any solver failure is data, not a crash
-                errors.append(f"{name} raised {type(exc).__name__}: {exc}")
-                continue
-            if x is None:
-                none_count += 1
-                errors.append(f"{name}: no solution")
-                continue
-            res = builder.residual(x)
-            if res <= self.params.residual_tol:
-                return np.asarray(x, dtype=float), name, None, False, res
-            errors.append(f"{name}: point violates a row by {res:.3g}" if math.isfinite(res)
-                          else f"{name}: non-finite or malformed point")
-        return None, None, "; ".join(errors), none_count < len(self._solvers), math.inf
+
+        def attempt(solve: Any) -> Any:
+            if type(solve) is DaqpSolve:
+                return work.x0.copy() if holds else solve.solve_compact(*builder.compact())
+            return solve(builder())
+
+        return self._retry(attempt, builder.residual)
 
     # ------------------------------------------------------------------ pieces
     def _solve(self, qp: ShieldQP) -> tuple[np.ndarray | None, str | None, str | None, bool]:
         """(x, backend, why infeasible, every backend failed) for the QP."""
         if qp.blocked:
             return None, None, "no input can meet " + ", ".join(qp.blocked), False
+        return self._retry(lambda solve: solve(qp), lambda x: residual(qp, x))[:4]
+
+    def _retry(
+        self, attempt: Callable[[Any], Any], residual_of: Callable[[Any], float],
+    ) -> tuple[np.ndarray | None, str | None, str | None, bool, float]:
+        """Each backend in turn (CBFParams.solver, then its fallbacks) until one returns a
+        point within residual_tol: (x, backend, why not, every backend failed, residual).
+        A failure is data, not a crash; when every backend said "no solution" the QP is
+        infeasible, anything else counts as a failure of the backends."""
         errors = []
         none_count = 0
         for name, solve in self._solvers:
             try:
-                x = solve(qp)
+                x = attempt(solve)
             except Exception as exc:  # noqa: BLE001 - any solver failure is data, not a crash
                 errors.append(f"{name} raised {type(exc).__name__}: {exc}")
                 continue
@@ -595,14 +590,12 @@ class SafetyFilter:
                 none_count += 1
                 errors.append(f"{name}: no solution")
                 continue
-            res = residual(qp, x)
+            res = residual_of(x)
             if res <= self.params.residual_tol:
-                return np.asarray(x, dtype=float), name, None, False
+                return np.asarray(x, dtype=float), name, None, False, res
             errors.append(f"{name}: point violates a row by {res:.3g}" if math.isfinite(res)
                           else f"{name}: non-finite or malformed point")
-        message = "; ".join(errors)
-        # every backend said "no solution": the QP is infeasible; anything else failed
-        return None, None, message, none_count < len(self._solvers)
+        return None, None, "; ".join(errors), none_count < len(self._solvers), math.inf
 
     def _approach(
         self, state: ShieldState, total: FieldRate, frozen: FieldRate, lower: FieldRate,
