@@ -32,7 +32,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import numbers
 import os
 import time
 from collections.abc import Callable, Mapping
@@ -42,7 +41,7 @@ from typing import Any
 
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
-from agents.errors import InputError
+from agents.errors import InputError, check_int
 from agents.rllib_env import (  # noqa: F401  (require_rllib: part of this module's API)
     CHECKPOINT_DIR,
     ENV_NAME,
@@ -110,15 +109,6 @@ def _scaler_info(episode) -> dict[str, Any] | None:
         if str(agent).startswith(SCALER_POLICY) and info:
             return info
     return next((info for info in infos.values() if info), None)
-
-
-# ---------------------------------------------------------------------------- checks
-def _check_int(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise InputError(f"{name} must be an integer, got {value!r}")
-    if value < minimum:
-        raise InputError(f"{name} must be >= {minimum}, got {value}")
-    return int(value)
 
 
 # ---------------------------------------------------------------------------- results
@@ -325,19 +315,19 @@ def train_rllib(
     Raises:
         InputError: bad arguments, an unreachable cluster, fewer CPUs than runners.
     """
-    timesteps = _check_int("timesteps", timesteps, 1)
-    num_env_runners = _check_int("num_env_runners", num_env_runners, 1)
-    envs_per_runner = _check_int("envs_per_runner", envs_per_runner, 1)
-    seed = _check_int("seed", seed, 0)
-    checkpoint_every = _check_int("checkpoint_every", checkpoint_every, 1)
-    num_epochs = _check_int("num_epochs", num_epochs, 1)
-    minibatch_size = _check_int("minibatch_size", minibatch_size, 1)
+    timesteps = check_int("timesteps", timesteps, 1)
+    num_env_runners = check_int("num_env_runners", num_env_runners, 1)
+    envs_per_runner = check_int("envs_per_runner", envs_per_runner, 1)
+    seed = check_int("seed", seed, 0)
+    checkpoint_every = check_int("checkpoint_every", checkpoint_every, 1)
+    num_epochs = check_int("num_epochs", num_epochs, 1)
+    minibatch_size = check_int("minibatch_size", minibatch_size, 1)
     if num_cpus is not None:
-        num_cpus = _check_int("num_cpus", num_cpus, 1)
+        num_cpus = check_int("num_cpus", num_cpus, 1)
     n_envs = num_env_runners * envs_per_runner
     if train_batch_size is None:
         train_batch_size = min(DEFAULT_TRAIN_BATCH, timesteps)
-    train_batch_size = max(_check_int("train_batch_size", train_batch_size, 1), n_envs)
+    train_batch_size = max(check_int("train_batch_size", train_batch_size, 1), n_envs)
     train_batch_size = -(-train_batch_size // n_envs) * n_envs  # whole fragments per env
     settings = EnvSettings(human=human, shield=bool(shield), residual=residual,
                            scale_obs=bool(scale_obs), env_kwargs=dict(env_kwargs or {}))

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import importlib.util
 import math
-import numbers
 import os
 import time
 from collections.abc import Mapping
@@ -55,7 +54,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
-from agents.errors import InputError
+from agents.errors import InputError, check_int
 from agents.residual import (
     BASE_POLICIES,
     ResidualAction,
@@ -185,12 +184,6 @@ class EnvFactory:
 
 
 # ---------------------------------------------------------------------------- validation
-def _check_int(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise InputError(f"{name} must be an integer, got {value!r}")
-    if value < minimum:
-        raise InputError(f"{name} must be >= {minimum}, got {value}")
-    return int(value)
 
 
 def max_envs() -> int:
@@ -208,15 +201,15 @@ def check_train_args(algo: str, timesteps: Any, n_envs: Any, eval_freq: Any,
     name = str(algo).lower()
     if name not in ALGORITHMS:
         raise InputError(f"unknown algorithm {algo!r}; choose one of: {', '.join(ALGORITHMS)}")
-    _check_int("timesteps", timesteps, 1)
-    n = _check_int("n_envs", n_envs, 1)
+    check_int("timesteps", timesteps, 1)
+    n = check_int("n_envs", n_envs, 1)
     if n > max_envs():
         raise InputError(
             f"n_envs={n} is more than {max_envs()} ({MAX_ENVS_PER_CPU} per CPU core "
             f"on this machine's {os.cpu_count()})"
         )
-    _check_int("eval_freq", eval_freq, 0)
-    _check_int("checkpoint_freq", checkpoint_freq, 0)
+    check_int("eval_freq", eval_freq, 0)
+    check_int("checkpoint_freq", checkpoint_freq, 0)
     import hri_envs  # noqa: F401
 
     if env_id not in gym.registry:
@@ -364,7 +357,7 @@ def train(
             f"unknown residual base policy {residual!r}; choose one of: "
             f"{', '.join(BASE_POLICIES)} or None"
         )
-    _check_int("n_eval_episodes", n_eval_episodes, 1)
+    check_int("n_eval_episodes", n_eval_episodes, 1)
     out = Path(out_dir)
     try:
         (out / "monitor").mkdir(parents=True, exist_ok=True)
@@ -373,7 +366,7 @@ def train(
     if torch_threads is not None:
         import torch
 
-        torch.set_num_threads(_check_int("torch_threads", torch_threads, 1))
+        torch.set_num_threads(check_int("torch_threads", torch_threads, 1))
 
     common = {"env_id": env_id, "shield": bool(shield), "env_kwargs": dict(env_kwargs or {}),
               "shield_kwargs": dict(shield_kwargs or {}), "residual": residual}
