@@ -347,16 +347,9 @@ class SafetyFilter:
 
         # In a held stop the QP matters only once the robots could be released.
         need_qp = self.supervisor.mode == "move" or (at_rest and release_ok and approach is None)
-        solve_time = 0.0
-        x, solver, infeasible, failed = None, None, None, False
-        if need_qp:
-            t0 = time.perf_counter()
-            x, solver, infeasible, failed = self._solve(qp)
-            solve_time = time.perf_counter() - t0
-        checks = Checks(qp_ok=x is not None or not need_qp, solver_failed=failed,
-                        infeasible=infeasible, approach=approach, at_rest=at_rest,
-                        release_ok=release_ok and need_qp)
-        decision = self.supervisor.step(checks, state.dt)
+        x, solver, _, solve_time, decision = self._solve_and_decide(
+            need_qp, lambda: (*self._solve(qp), math.inf), approach, at_rest, release_ok,
+            state.dt)
         onset = decision.onset
 
         if decision.apply_qp:
@@ -494,17 +487,9 @@ class SafetyFilter:
         approach, release_ok = _arrays.approach(so, io, prm)
 
         need_qp = self.supervisor.mode == "move" or (at_rest and release_ok and approach is None)
-        solve_time = 0.0
-        x, solver, infeasible, failed, res = None, None, None, False, math.inf
-        if need_qp:
-            t0 = time.perf_counter()
-            x, solver, infeasible, failed, res = self._solve_compiled(
-                builder, io[_lay.I_HOLDS] == 1, work)
-            solve_time = time.perf_counter() - t0
-        checks = Checks(qp_ok=x is not None or not need_qp, solver_failed=failed,
-                        infeasible=infeasible, approach=approach, at_rest=at_rest,
-                        release_ok=release_ok and need_qp)
-        decision = self.supervisor.step(checks, state.dt)
+        x, solver, res, solve_time, decision = self._solve_and_decide(
+            need_qp, lambda: self._solve_compiled(builder, io[_lay.I_HOLDS] == 1, work),
+            approach, at_rest, release_ok, state.dt)
         onset = decision.onset
 
         du_max = state.delta_u_max
@@ -546,6 +531,24 @@ class SafetyFilter:
         if n_x not in self._cost:
             self._cost[n_x] = cost_matrix(n_x, self.params)
         return self._cost[n_x]
+
+    def _solve_and_decide(
+        self, need_qp: bool,
+        solve: Callable[[], tuple[np.ndarray | None, str | None, str | None, bool, float]],
+        approach: str | None, at_rest: bool, release_ok: bool, dt: float,
+    ) -> tuple[np.ndarray | None, str | None, float, float, Any]:
+        """Solve the QP when it matters, then let the supervisor decide (C.6):
+        (x, backend, residual, solve time s, the supervisor's decision)."""
+        x, solver, infeasible, failed, res = None, None, None, False, math.inf
+        solve_time = 0.0
+        if need_qp:
+            t0 = time.perf_counter()
+            x, solver, infeasible, failed, res = solve()
+            solve_time = time.perf_counter() - t0
+        checks = Checks(qp_ok=x is not None or not need_qp, solver_failed=failed,
+                        infeasible=infeasible, approach=approach, at_rest=at_rest,
+                        release_ok=release_ok and need_qp)
+        return x, solver, res, solve_time, self.supervisor.step(checks, dt)
 
     def _solve_compiled(
         self, builder: _arrays.CompiledQP, holds: bool, work: _arrays.TickWork,

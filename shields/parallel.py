@@ -39,7 +39,46 @@ from shields.wrappers import (
 __all__ = ["ParallelCBFShield"]
 
 
-class ParallelCBFShield(ShieldHookMixin, BaseParallelWrapper, RecordConstructorArgs):
+class ParallelShieldWrapper(BaseParallelWrapper):
+    """The ParallelEnv side of a shield wrapper (ParallelCBFShield, ParallelSSMShield):
+    ``max_cycles`` passed through, the hook reinstalled and the filter's episode started
+    on reset, ``info["shield"]`` in every agent's info, the hook removed on close. The
+    shield itself (``filter``, ``_install_hook``, ``_reset_info``, ``_step_info``) comes
+    from the hook mixin of the subclass."""
+
+    @property
+    def max_cycles(self) -> int:
+        """The wrapped env's ``max_cycles`` (assignments reach the env)."""
+        return self.env.max_cycles
+
+    @max_cycles.setter
+    def max_cycles(self, value: int) -> None:
+        self.env.max_cycles = value
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        self.tick_reports = []
+        self._install_hook()
+        self.filter.start_episode()
+        observations, infos = self.env.reset(seed=seed, options=options)
+        return observations, {  # as CBFShield.reset: the summary of no tick
+            agent: {**info, "shield": self._reset_info()} for agent, info in infos.items()
+        }
+
+    def step(self, actions):
+        self.tick_reports = []
+        observations, rewards, terminations, truncations, infos = self.env.step(actions)
+        return observations, rewards, terminations, truncations, self._with_shield(infos)
+
+    def close(self) -> None:
+        self._remove_hook()
+        super().close()
+
+    def _with_shield(self, infos: dict[str, dict]) -> dict[str, dict]:
+        """Each agent's info with its own copy of ``info["shield"]`` (CBFShield.step's keys)."""
+        return {agent: {**info, "shield": self._step_info()} for agent, info in infos.items()}
+
+
+class ParallelCBFShield(ShieldHookMixin, ParallelShieldWrapper, RecordConstructorArgs):
     """Filter the robots' and the scaler's actions of any policies through the CBF QP.
 
     Args:
@@ -86,33 +125,3 @@ class ParallelCBFShield(ShieldHookMixin, BaseParallelWrapper, RecordConstructorA
         self.tick_reports: list[ShieldReport] = []
         self._install_hook()
 
-    @property
-    def max_cycles(self) -> int:
-        """The wrapped env's ``max_cycles`` (assignments reach the env)."""
-        return self.env.max_cycles
-
-    @max_cycles.setter
-    def max_cycles(self, value: int) -> None:
-        self.env.max_cycles = value
-
-    def reset(self, seed: int | None = None, options: dict | None = None):
-        self.tick_reports = []
-        self._install_hook()
-        self.filter.start_episode()
-        observations, infos = self.env.reset(seed=seed, options=options)
-        return observations, {  # as CBFShield.reset: the summary of no tick
-            agent: {**info, "shield": self._reset_info()} for agent, info in infos.items()
-        }
-
-    def step(self, actions):
-        self.tick_reports = []
-        observations, rewards, terminations, truncations, infos = self.env.step(actions)
-        return observations, rewards, terminations, truncations, self._with_shield(infos)
-
-    def close(self) -> None:
-        self._remove_hook()
-        super().close()
-
-    def _with_shield(self, infos: dict[str, dict]) -> dict[str, dict]:
-        """Each agent's info with its own copy of ``info["shield"]`` (CBFShield.step's keys)."""
-        return {agent: {**info, "shield": self._step_info()} for agent, info in infos.items()}

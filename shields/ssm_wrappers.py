@@ -16,6 +16,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from shields.errors import ShieldConfigError
+from shields.parallel import ParallelShieldWrapper
 from shields.ssm import SSM_INFO_KEYS
 from shields.ssm_filter import SSMFilter, SSMReport
 from shields.ssm_params import SSMParams
@@ -115,7 +116,7 @@ class SSMShield(_SSMHooks, gym.Wrapper, RecordConstructorArgs):
         super().close()
 
 
-class ParallelSSMShield(_SSMHooks, BaseParallelWrapper, RecordConstructorArgs):
+class ParallelSSMShield(_SSMHooks, ParallelShieldWrapper, RecordConstructorArgs):
     """Speed-and-separation monitoring in front of a PettingZoo ParallelEnv.
 
     The robots' and the scaler's actions form one collective (c_ddot, delta_u), filtered
@@ -130,31 +131,6 @@ class ParallelSSMShield(_SSMHooks, BaseParallelWrapper, RecordConstructorArgs):
                                        _disable_deepcopy=True, **overrides)
         BaseParallelWrapper.__init__(self, env)
         self._setup(env, _params(params, overrides), timings)
-
-    @property
-    def max_cycles(self) -> int:
-        return self.env.max_cycles
-
-    @max_cycles.setter
-    def max_cycles(self, value: int) -> None:
-        self.env.max_cycles = value
-
-    def reset(self, seed: int | None = None, options: dict | None = None):
-        self.tick_reports = []
-        self._install_hook()
-        self.filter.start_episode()
-        observations, infos = self.env.reset(seed=seed, options=options)
-        return observations, {a: {**i, "shield": self._reset_info()} for a, i in infos.items()}
-
-    def step(self, actions):
-        self.tick_reports = []
-        observations, rewards, terminations, truncations, infos = self.env.step(actions)
-        return observations, rewards, terminations, truncations, {
-            a: {**i, "shield": self._step_info()} for a, i in infos.items()}
-
-    def close(self) -> None:
-        self._remove_hook()
-        super().close()
 
 
 def _params(params: SSMParams | None, overrides: dict[str, Any]) -> SSMParams:
