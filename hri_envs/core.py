@@ -408,7 +408,17 @@ class TransportCore:
             self.sim.set_load_pose(k, np.asarray(pos) + [0.0, 0.0, 0.0])
 
     def _load_windows(self):
-        """(pick time, drop time, start pos, end pos) of each carried load."""
+        """(pick time, drop time, start pos, end pos) of each carried load (kept per
+        trajectory: the placement runs every tick)."""
+        cached = getattr(self, "_windows", None)
+        if cached is not None and cached[0] is self.trajectory \
+                and cached[1] == self.cell.initial_rest:
+            return cached[2]
+        windows = self._compute_load_windows()
+        self._windows = (self.trajectory, self.cell.initial_rest, windows)
+        return windows
+
+    def _compute_load_windows(self):
         windows = []
         traj = self.trajectory
         t = self.cell.initial_rest
@@ -428,6 +438,7 @@ class TransportCore:
         kin, h, lim = self.kin, self._human_state, self.limits
         empty = np.zeros((0, 3))
         seen = None if true_human else self._seen
+        mass, bias = self.sim.current_dynamics()  # M(q), h(q, qd) of this tick's state
         if h is None:
             human = (empty, empty, empty)
         elif seen is None:
@@ -441,7 +452,7 @@ class TransportCore:
             seg_jac0=kin.seg_jac0, seg_jac1=kin.seg_jac1,
             seg_jdqd0=kin.seg_jdqd0, seg_jdqd1=kin.seg_jdqd1,
             human_p=human[0], human_v=human[1], human_a=human[2],
-            mass_matrix=self.sim.mass_matrix(self.q), bias=self.sim.bias(self.q, self.qd),
+            mass_matrix=mass, bias=bias,
             q_min=lim.q_min, q_max=lim.q_max, qd_max=lim.qd_max, tau_max=lim.tau_max,
             field_min=self.safety.field_min, dt=self.dt,
             c_ddot_max=self.action_scale.c_ddot_max,

@@ -202,6 +202,7 @@ class BulletWorld:
         self._cid = self._bc._client  # for direct pybullet calls (module docstring)
         self._state: tuple[np.ndarray, np.ndarray] | None = None  # (q, qd) of this state
         self._dynamics: dict[str, np.ndarray] = {}  # M, h at that state
+        self._load_poses: dict[int, tuple] = {}  # the pose each load was last sent
         if self.gui:
             global _gui_world
             _gui_world = weakref.ref(self)
@@ -329,6 +330,27 @@ class BulletWorld:
             return False
         return np.array_equal(q, self._state[0]) and (
             qd is None or np.array_equal(qd, self._state[1]))
+
+    def current_dynamics(self) -> tuple[np.ndarray, np.ndarray]:
+        """M(q) (N, 8, 8) and h(q, qd) (N, 8) at the current physics state (copies).
+
+        The numbers of ``mass_matrix(q)`` and ``bias(q, qd)`` at that state, computed
+        once per state, without the argument checks and state comparisons of those
+        calls (the env's per-tick path: the shield state and the SSM metric).
+        """
+        if self._closed:
+            raise StateError("the simulation is closed")
+        if self._state is None:
+            self._state = self._read_state()
+        dyn = self._dynamics
+        if "M" not in dyn:
+            mass, cid = pybullet.calculateMassMatrix, self._cid
+            dyn["M"] = np.array([mass(b, qi, physicsClientId=cid)
+                                 for b, qi in zip(self.robots, self._state[0].tolist())])
+        if "h" not in dyn:
+            q, qd = self._state
+            dyn["h"] = self._inverse_dynamics(q, qd, np.zeros_like(qd))
+        return dyn["M"].copy(), dyn["h"].copy()
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """M(q) per robot, (N, 8, 8)."""
@@ -462,9 +484,12 @@ class BulletWorld:
         self, index: int, position: np.ndarray, quaternion: Sequence[float] = (0, 0, 0, 1)
     ) -> None:
         """Place load ``index``; loads are kinematic: their weight is not simulated."""
-        pybullet.resetBasePositionAndOrientation(
-            self.loads[index], np.asarray(position, dtype=float).tolist(), quaternion,
-            physicsClientId=self._cid)
+        pose = (tuple(np.asarray(position, dtype=float).tolist()), tuple(quaternion))
+        if self._load_poses.get(index) == pose:  # a load at rest: nothing to send
+            return
+        pybullet.resetBasePositionAndOrientation(self.loads[index], pose[0], pose[1],
+                                                 physicsClientId=self._cid)
+        self._load_poses[index] = pose
 
     def min_human_robot_distance(
         self, robots: Sequence[int] | None = None, *,

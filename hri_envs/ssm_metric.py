@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from hri_envs.core import STOPPED_SPEED
-from shields.brake import protective_brake
-from shields.ssm import Separation, protective_separation
+from shields.brake import brake_stop_time, protective_brake
+from shields.ssm import Separation, fastest_point_speed, protective_separation, separation
 from shields.ssm_params import SSMParams
 
 #: A tick violates SSM when min_distance < S_p (1 - SSM_VIOLATION_RTOL).
@@ -59,8 +59,17 @@ def ssm_params(core) -> SSMParams:
 def measure(core) -> SSMSample:
     """The SSM sample of ``core``'s present state (the end of its last tick)."""
     p = ssm_params(core)
-    state = core.shield_state(true_human=True)  # a metric: the true human, not the tracker's
-    sep = protective_separation(state, p, brake=protective_brake(state, p.torque_margin))
+    if p.human_speed_mode == "constant":
+        # v_h is a constant: S_p needs only the brake's stop time and the fastest point
+        mass, bias = core.sim.current_dynamics()
+        t_s = brake_stop_time(core.qd, mass, bias, core.limits.tau_max, p.torque_margin,
+                              core.dt)
+        kin = core.kin
+        sep = separation(p, core.dt, t_s, float(p.human_speed),
+                         fastest_point_speed(kin.seg_v0, kin.seg_v1))
+    else:  # the measured closing speed needs the capsule clearances of the whole state
+        state = core.shield_state(true_human=True)  # a metric: the true human
+        sep = protective_separation(state, p, brake=protective_brake(state, p.torque_margin))
     distance = float(core.min_distance)
     margin = distance - sep.total if math.isfinite(distance) else math.inf
     violation = bool(distance < sep.total * (1.0 - SSM_VIOLATION_RTOL))

@@ -34,6 +34,11 @@ import numpy as np
 
 from shields.state import ShieldState
 
+try:  # the compiled brake of the shield tick (numba is a runtime dependency)
+    from shields.tick_brake import brake_stop_time as _compiled_stop_time
+except ImportError:  # pragma: no cover - numba missing: the numpy reference
+    _compiled_stop_time = None
+
 #: Bisection steps for the least-violation rate when no rate meets the torque rows.
 BRAKE_BISECTIONS = 60
 
@@ -78,32 +83,55 @@ def _worst(coef: np.ndarray, lower: np.ndarray, upper: np.ndarray, lam: float) -
     return float(max(np.max(lower - value, initial=0.0), np.max(value - upper, initial=0.0)))
 
 
-def protective_brake(state: ShieldState, torque_margin: float) -> Brake:
-    """The protective stop's action at ``state`` (see the module docstring)."""
-    dt = state.dt
-    qd = state.qd
-    mqd = np.einsum("nij,nj->ni", state.mass_matrix, qd).ravel()      # torque per unit rate
-    tau = np.tile((1.0 - torque_margin) * state.tau_max, qd.shape[0])
-    h = state.bias.ravel()
+def brake_rate(qd: np.ndarray, mass_matrix: np.ndarray, bias: np.ndarray,
+               tau_max: np.ndarray, torque_margin: float, dt: float) -> tuple[float, float]:
+    """(lambda, torque_violation) of the protective stop (module docstring): the largest
+    rate in [0, 1/dt] the torque rows allow, else the least-violation rate."""
+    mqd = np.einsum("nij,nj->ni", mass_matrix, qd).ravel()      # torque per unit rate
+    tau = np.tile((1.0 - torque_margin) * tau_max, qd.shape[0])
+    h = bias.ravel()
     coef = -mqd
     lower, upper = -tau - h, tau - h
     lo, hi = _rate_interval(coef, lower, upper)
     lo, hi = max(lo, 0.0), min(hi, 1.0 / dt)
     if lo <= hi:
-        lam, violation = hi, 0.0
-    else:
-        # No admissible rate (h itself beyond the limits, e.g. large Coriolis terms):
-        # the least-violation rate on [0, 1/dt], convex piecewise linear in lambda.
-        left, right = 0.0, 1.0 / dt
-        for _ in range(BRAKE_BISECTIONS):
-            m1 = left + (right - left) / 3.0
-            m2 = right - (right - left) / 3.0
-            if _worst(coef, lower, upper, m1) <= _worst(coef, lower, upper, m2):
-                right = m2
-            else:
-                left = m1
-        lam = 0.5 * (left + right)
-        violation = _worst(coef, lower, upper, lam)
+        return hi, 0.0
+    # No admissible rate (h itself beyond the limits, e.g. large Coriolis terms):
+    # the least-violation rate on [0, 1/dt], convex piecewise linear in lambda.
+    left, right = 0.0, 1.0 / dt
+    for _ in range(BRAKE_BISECTIONS):
+        m1 = left + (right - left) / 3.0
+        m2 = right - (right - left) / 3.0
+        if _worst(coef, lower, upper, m1) <= _worst(coef, lower, upper, m2):
+            right = m2
+        else:
+            left = m1
+    lam = 0.5 * (left + right)
+    return lam, _worst(coef, lower, upper, lam)
+
+
+def brake_stop_time(qd: np.ndarray, mass_matrix: np.ndarray, bias: np.ndarray,
+                    tau_max: np.ndarray, torque_margin: float, dt: float, *,
+                    backend: str = "numba") -> float:
+    """``protective_brake(state, torque_margin).stop_time`` from the dynamics alone.
+
+    The SSM metric's stopping time on every tick. ``backend="numba"`` runs the shield
+    tick's compiled brake (shields.tick_brake; the same rate to rounding), ``"numpy"``
+    this module's reference.
+    """
+    if backend == "numba" and _compiled_stop_time is not None:
+        return float(_compiled_stop_time(qd, mass_matrix, bias, tau_max,
+                                         float(torque_margin), float(dt)))
+    lam, _ = brake_rate(qd, mass_matrix, bias, tau_max, torque_margin, dt)
+    return stop_time(qd, lam, dt)
+
+
+def protective_brake(state: ShieldState, torque_margin: float) -> Brake:
+    """The protective stop's action at ``state`` (see the module docstring)."""
+    dt = state.dt
+    qd = state.qd
+    lam, violation = brake_rate(qd, state.mass_matrix, state.bias, state.tau_max,
+                                torque_margin, dt)
     qdd = -lam * qd
     c_ddot = _following_c_ddot(state, qd + qdd * dt, lam)
     delta_u = qdd - state.clik_a - state.clik_b * c_ddot

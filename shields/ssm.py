@@ -29,7 +29,8 @@ from shields.clearance import Clearances, clearances
 from shields.ssm_params import SSMParams
 from shields.state import ShieldState
 
-__all__ = ["PlanSeparation", "Separation", "plan_separation", "protective_separation"]
+__all__ = ["PlanSeparation", "Separation", "plan_separation", "protective_separation",
+           "separation"]
 
 #: Every joint speed at most this counts as at rest for the release (as StopParams').
 REST_SPEED = 1e-3
@@ -101,10 +102,17 @@ def protective_separation(
         brake = protective_brake(state, p.torque_margin)
     if clr is None and p.human_speed_mode == "measured":
         clr = clearances(state)
-    t_r = p.reaction_time(state.dt)
-    t_s = float(brake.stop_time)
-    v_h = human_approach_speed(state, p, clr)
-    v_r = fastest_point_speed(state.seg_v0, state.seg_v1)
+    return separation(p, state.dt, float(brake.stop_time),
+                      human_approach_speed(state, p, clr),
+                      fastest_point_speed(state.seg_v0, state.seg_v1))
+
+
+def separation(params: SSMParams, dt: float, stop_time: float, human_speed: float,
+               robot_speed: float) -> Separation:
+    """S_p and its terms from the control period, the brake's stop time T_s, v_h and v_r
+    (the arithmetic of :func:`protective_separation`)."""
+    p, t_s, v_h, v_r = params, stop_time, human_speed, robot_speed
+    t_r = p.reaction_time(dt)
     s_h, s_r = v_h * (t_r + t_s), v_r * t_r
     s_s = 0.5 * v_r * t_s if math.isfinite(t_s) else (math.inf if v_r > 0.0 else 0.0)
     total = s_h + s_r + s_s + p.fixed_terms

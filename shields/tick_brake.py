@@ -7,7 +7,7 @@ import math
 import numpy as np
 from numba import njit
 
-from shields.tick_layout import S_BRAKE_C_DDOT, S_LAM, S_MAX_QD, S_STOP_TIME, S_VIOLATION
+from shields.tick_layout import N_SO, S_BRAKE_C_DDOT, S_LAM, S_MAX_QD, S_STOP_TIME, S_VIOLATION
 
 #: Ternary-search steps for the least-violation rate, as shields.brake.
 BRAKE_BISECTIONS = 60
@@ -94,3 +94,15 @@ def _brake(q_dot, mass, bias, tau_max, clik_a, clik_b, c_dot, dt, margin, qdd, d
     so[S_STOP_TIME] = stop
     so[S_VIOLATION] = violation
     so[S_MAX_QD] = max_qd
+
+
+@njit(cache=True, nogil=True)
+def brake_stop_time(q_dot, mass, bias, tau_max, margin, dt):
+    """The stop time of _brake at these dynamics (shields.brake.brake_stop_time)."""
+    n, n_j = q_dot.shape
+    zeros = np.zeros((n, n_j))
+    qdd = np.empty((n, n_j))
+    du = np.empty((n, n_j))
+    so = np.zeros(N_SO)
+    _brake(q_dot, mass, bias, tau_max, zeros, zeros, 0.0, dt, margin, qdd, du, so)
+    return so[S_STOP_TIME]

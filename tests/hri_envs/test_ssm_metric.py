@@ -126,3 +126,30 @@ def test_stopping_distance_and_time_match_a_braking_run(at_speed) -> None:
     # control: braking at half the rate travels about twice as far, which the check sees
     slow = brake_run(env, 0.5)
     assert slow.travelled() > 1.5 * terms["s_s"]
+
+
+def test_the_per_tick_measure_equals_the_separation_of_the_whole_shield_state() -> None:
+    """measure()'s constant-speed path (dynamics and segment speeds only) against
+    protective_separation on the tick's full ShieldState, over a shielded-free run
+    that passes the human at speed."""
+    from hri_envs import ssm_metric
+    from shields.ssm import protective_separation
+
+    env = CooperativeTransportEnv(policy_hz=10.0, max_episode_time=12.0,
+                                  terminate_on_contact=False)
+    policy = PaperController()
+    obs, _ = env.reset(seed=0)
+    core = env.unwrapped.core
+    moving = 0
+    for _ in range(120):
+        obs, *_ = env.step(policy.predict(obs)[0])
+        fast = ssm_metric.measure(core).separation
+        state = core.shield_state(true_human=True)
+        full = protective_separation(
+            state, DEFAULT_SSM_PARAMS,
+            brake=protective_brake(state, DEFAULT_SSM_PARAMS.torque_margin))
+        for name, value in full.to_info().items():
+            assert getattr(fast, name) == pytest.approx(value, rel=1e-12, abs=1e-15), name
+        moving += full.stop_time > 0.0
+    env.close()
+    assert moving > 50  # the control: the robots moved, so S_p had a stopping term

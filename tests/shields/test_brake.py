@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from shield_cases import J, N, random_state
 
-from shields.brake import protective_brake, stop_time
+from shields.brake import brake_stop_time, protective_brake, stop_time
 
 MARGIN = 0.02
 
@@ -77,3 +77,25 @@ def test_impossible_torques_give_the_least_violation() -> None:
     achieved = np.max(np.abs(torques(state, brake.qdd)) - limit)
     assert brake.torque_violation == pytest.approx(achieved, rel=1e-9)
     assert achieved <= min(excess) + 1e-9  # no rate of the grid does better
+
+
+@pytest.mark.parametrize(("speed", "overload"), [(0.0, 0), (1e-6, 0), (0.5, 0), (2.0, 0),
+                                                (0.5, 2)])
+def test_the_stop_time_from_the_dynamics_is_the_brakes_in_both_backends(
+        speed: float, overload: float) -> None:
+    """brake_stop_time (the SSM metric's per-tick path, compiled and numpy) against
+    protective_brake's stop time, at rest, slow, fast and with h beyond the torque
+    limits (no admissible rate: the least-violation search)."""
+    rng = np.random.default_rng(int(speed * 10) + 3)
+    infeasible = 0
+    for _ in range(20):
+        state = random_state(rng)
+        scale = np.abs(state.qd).max()
+        state = dataclasses.replace(state, qd=speed * state.qd / scale,
+                                    bias=state.bias + overload * state.tau_max)
+        brake = protective_brake(state, MARGIN)
+        infeasible += brake.torque_violation > 0.0
+        args = (state.qd, state.mass_matrix, state.bias, state.tau_max, MARGIN, state.dt)
+        assert brake_stop_time(*args, backend="numpy") == brake.stop_time
+        assert brake_stop_time(*args) == pytest.approx(brake.stop_time, rel=1e-12, abs=0.0)
+    assert (infeasible > 0) == (overload > 0)  # the control: the search ran
