@@ -76,6 +76,25 @@ HIDDEN_POSITION = (0.0, 0.0, -50.0)
 DISTANCE_BOUND_SLACK = 0.05
 # "paper": computed torque at physics_hz; "ideal": ideal actuators (module docstring).
 FIDELITIES = ("paper", "ideal")
+# The pruned distance query sorts only this many of the smallest bounds first (it
+# typically stops after ~7 queries); the rest are sorted if it ever gets that far.
+FIRST_BOUNDS = 24
+
+
+def _by_bound(flat: np.ndarray):
+    """(index, value) of ``flat`` in nondecreasing order of value, sorted lazily."""
+    if flat.size <= FIRST_BOUNDS:
+        order = np.argsort(flat, kind="stable")
+        yield from zip(order.tolist(), flat[order].tolist(), strict=True)
+        return
+    first = np.argpartition(flat, FIRST_BOUNDS - 1)[:FIRST_BOUNDS]
+    first = first[np.argsort(flat[first], kind="stable")]
+    yield from zip(first.tolist(), flat[first].tolist(), strict=True)
+    rest = np.ones(flat.size, dtype=bool)
+    rest[first] = False
+    others = np.flatnonzero(rest)
+    others = others[np.argsort(flat[others], kind="stable")]
+    yield from zip(others.tolist(), flat[others].tolist(), strict=True)
 
 
 @dataclass(frozen=True)
@@ -216,6 +235,7 @@ class BulletWorld:
         self._link_index = self._find_links(self.robots[0])
         self.human_bones = [self._add_capsule(c) for c in self.human_capsules]
         self._bone_axes: tuple[np.ndarray, np.ndarray] | None = None  # (centres, z axes)
+        self._bone_pending = [False] * len(self.human_bones)  # poses not yet sent
         self._hulls = _link_capsules(self._urdf_path(), self._link_index)
         self.loads = [self._add_load() for _ in range(cfg["n_loads"])]
         for xy in cfg["stations"].values():
@@ -463,20 +483,42 @@ class BulletWorld:
 
     # ------------------------------------------------------------------ human and load
     def set_human_points(self, points: np.ndarray) -> None:
-        """Pose the human's capsules on the skeleton ``points`` (n_o, 3)."""
+        """Pose the human's capsules on the skeleton ``points`` (n_o, 3).
+
+        The capsules take no part in the physics (no collision group), so PyBullet is
+        told a capsule's pose only when something reads it: the pruned distance query of
+        that capsule, or :meth:`sync_human` (rendering, copies, the GUI, full queries).
+        A query then sees the very pose an eager placement would have set.
+        """
         points = np.ascontiguousarray(points, dtype=float)
         if _capsule_poses is not None:
             centres, quats, axes = _capsule_poses(points, self._bone_i, self._bone_j)
         else:
             centres, quats, axes = _capsule_poses_numpy(points, self._bone_i, self._bone_j)
-        reset, cid = pybullet.resetBasePositionAndOrientation, self._cid
-        for body, centre, quat in zip(self.human_bones, centres.tolist(), quats.tolist(),
-                                      strict=True):
-            reset(body, centre, quat, physicsClientId=cid)
         self._bone_axes = (centres, axes)
+        self._bone_poses = (centres, quats)
+        self._bone_pending = [True] * len(self.human_bones)
+        if self.gui:
+            self.sync_human()
+
+    def _place_bone(self, bone: int) -> None:
+        """Send capsule ``bone``'s pending pose to PyBullet (see set_human_points)."""
+        if self._bone_pending[bone]:
+            centres, quats = self._bone_poses
+            pybullet.resetBasePositionAndOrientation(
+                self.human_bones[bone], centres[bone].tolist(), quats[bone].tolist(),
+                physicsClientId=self._cid)
+            self._bone_pending[bone] = False
+
+    def sync_human(self) -> None:
+        """Send every pending capsule pose to PyBullet (see set_human_points)."""
+        if any(self._bone_pending):
+            for bone in range(len(self.human_bones)):
+                self._place_bone(bone)
 
     def hide_human(self) -> None:
         self._bone_axes = None
+        self._bone_pending = [False] * len(self.human_bones)
         for body in self.human_bones:
             self._bc.resetBasePositionAndOrientation(body, HIDDEN_POSITION, (0, 0, 0, 1))
 
@@ -513,6 +555,7 @@ class BulletWorld:
         closest, cid = pybullet.getClosestPoints, self._cid
         if link_pos is None or link_rot is None or self._bone_axes is None \
                 or not self.human_bones:
+            self.sync_human()
             best = np.inf
             for bone in self.human_bones:
                 for robot in bodies:
@@ -521,18 +564,19 @@ class BulletWorld:
                         best = min(best, min(pt[8] for pt in pts))
             return float(best)
         rows = list(range(self.n_robots)) if robots is None else list(robots)
-        bound = self._distance_bounds(np.asarray(link_pos, dtype=float)[rows],
-                                      np.asarray(link_rot, dtype=float)[rows])
-        flat = bound.ravel()
-        order = np.argsort(flat, kind="stable")
+        link_pos, link_rot = np.asarray(link_pos, dtype=float), np.asarray(link_rot, dtype=float)
+        if robots is not None:
+            link_pos, link_rot = link_pos[rows], link_rot[rows]
+        bound = self._distance_bounds(link_pos, link_rot)
         n_k = len(self._hulls[0])
         n_pairs = len(rows) * n_k
         best = np.inf
-        for k, lb in zip(order.tolist(), flat[order].tolist(), strict=True):
+        for k, lb in _by_bound(bound.ravel()):
             if lb >= best or lb > MAX_DISTANCE_QUERY:
                 break
             bone, rest = divmod(k, n_pairs)
             robot, link = divmod(rest, n_k)
+            self._place_bone(bone)
             pts = closest(self.human_bones[bone], self.robots[rows[robot]], MAX_DISTANCE_QUERY,
                           linkIndexB=int(self._hulls[0][link]), physicsClientId=cid)
             if pts:
@@ -591,6 +635,7 @@ class BulletWorld:
     # ------------------------------------------------------------------ rendering
     def render(self, camera: CameraSpec = CameraSpec()) -> np.ndarray:
         """An RGB image (H, W, 3) uint8 from a fixed camera, headless."""
+        self.sync_human()
         bc = self._bc
         view = bc.computeViewMatrixFromYawPitchRoll(
             camera.target, camera.distance, camera.yaw, camera.pitch, 0.0, 2
@@ -635,6 +680,7 @@ class BulletWorld:
         # rebuilt from the constructor arguments, with the joint states and body poses.
         state: dict[str, Any] = {"config": self._config, "closed": self._closed}
         if not self._closed:
+            self.sync_human()
             state["joints"] = self.joint_state()
             state["poses"] = [
                 self._bc.getBasePositionAndOrientation(b) for b in (*self.human_bones, *self.loads)

@@ -393,8 +393,9 @@ def test_render_cell_tool_writes_the_png(tmp_path, monkeypatch):
 
 # ---------------------------------------------------------------- distance pruning
 def test_pruned_distance_equals_every_pair_query_exactly():
-    """min_human_robot_distance with the link frames queries a few (bone, link) pairs;
-    its value must be the very number of the query over every (bone, robot) pair."""
+    """min_human_robot_distance with the link frames queries a few (bone, link) pairs,
+    posing only their capsules in PyBullet; its value must be the very number of the
+    query over every (bone, robot) pair with every capsule posed."""
     from hri_envs.kinematics import forward_kinematics
 
     core = TransportCore()
@@ -402,18 +403,22 @@ def test_pruned_distance_equals_every_pair_query_exactly():
         core.reset(np.random.default_rng(0))
         sim, points = core.sim, core.human_state.positions
         rng = np.random.default_rng(1)
-        close = 0
+        close = lazy = 0
         for _ in range(120):
             q = core.q0 + rng.normal(0.0, 0.5, core.q0.shape)
             q[rng.integers(N_ROBOTS), :2] = points[2, :2] + rng.normal(0.0, 0.7, 2)
             sim.reset_robots(q, np.zeros_like(q))
             sim.set_human_points(points + [rng.normal(0.0, 0.3), 0.0, 0.0])
             kin = forward_kinematics(q)
-            every = sim.min_human_robot_distance()
+            # the pruned query first: it poses only the capsules it asks about
             pruned = sim.min_human_robot_distance(link_pos=kin.link_pos, link_rot=kin.link_rot)
+            lazy += sum(sim._bone_pending) > 0
+            every = sim.min_human_robot_distance()  # poses every capsule first
+            assert not any(sim._bone_pending)
             assert pruned == every
             close += every < 0.3
         assert close > 20  # contacts and near misses are covered
+        assert lazy > 100  # and the pruned queries left capsules unposed
     finally:
         core.close()
 
@@ -512,3 +517,43 @@ def test_compiled_capsule_poses_and_bounds_match_numpy():
                                        rtol=0, atol=1e-13)
     finally:
         core.close()
+
+
+def test_capsules_posed_lazily_match_an_eager_placement() -> None:
+    """set_human_points sends a capsule's pose only when read; after sync_human (as
+    render and copies call it) PyBullet holds every capsule where an eager placement
+    puts it: the pose computed from the skeleton points."""
+    from hri_envs.sim import _capsule_poses_numpy
+
+    core = TransportCore()
+    try:
+        core.reset(np.random.default_rng(0))
+        points = core.human_state.positions + [0.4, -0.2, 0.0]
+        sim = core.sim
+        sim.set_human_points(points)
+        assert all(sim._bone_pending)
+        sim.sync_human()
+        centres, quats, _ = _capsule_poses_numpy(points, sim._bone_i, sim._bone_j)
+        for body, centre, quat in zip(sim.human_bones, centres, quats, strict=True):
+            pos, orn = sim._bc.getBasePositionAndOrientation(body)
+            np.testing.assert_allclose(pos, centre, atol=1e-12)
+            # q and -q are the same rotation
+            assert min(np.abs(np.subtract(orn, quat)).max(),
+                       np.abs(np.add(orn, quat)).max()) < 1e-7
+    finally:
+        core.close()
+
+
+@pytest.mark.parametrize("size", [5, 24, 25, 450])
+def test_the_bounds_come_in_nondecreasing_order_each_once(size: int) -> None:
+    """The pruned query's order (the smallest bounds sorted first, the rest later)."""
+    from hri_envs.sim import _by_bound
+
+    rng = np.random.default_rng(size)
+    for _ in range(30):
+        x = rng.normal(size=size)
+        x[rng.integers(size, size=3)] = x[0]  # ties
+        pairs = list(_by_bound(x))
+        assert [v for _, v in pairs] == sorted(x.tolist())
+        assert sorted(k for k, _ in pairs) == list(range(size))
+        assert all(x[k] == v for k, v in pairs)
