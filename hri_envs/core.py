@@ -294,12 +294,14 @@ class TransportCore:
         return self._velocity_human.set_velocity(np.asarray(velocity, dtype=float))
 
     # ------------------------------------------------------------------ one tick
-    def tick(self, c_ddot: float, delta_u: np.ndarray) -> TickRecord:
+    def tick(self, c_ddot: float, delta_u: np.ndarray,
+             sample: Callable[[TransportCore], Any] | None = None) -> TickRecord:
         """Advance one control period with the (held) policy action in physical units.
 
         The control filter (the shield), if any, replaces the action. With
         ``clamp_time_scaling`` the env then saturates c_ddot to keep 0 <= c_dot <= 1 at
         the end of the tick (the plan is never run backwards or faster than planned).
+        ``sample(core)``, if given, measures the tick's end state into ``record.ssm``.
         """
         if not self._ready:
             raise StateError("call reset() before stepping")
@@ -325,7 +327,8 @@ class TransportCore:
             self.c_dot = min(max(self.c_dot, 0.0), 1.0)
         self._refresh(qdd_applied=qdd_ref)
         self.task_complete = self.c >= self.trajectory.duration
-        return self._record(c_ddot, delta_u, qdd_ref, report.qdd_measured, report, command)
+        return self._record(c_ddot, delta_u, qdd_ref, report.qdd_measured, report, command,
+                            ssm=None if sample is None else sample(self))
 
     # ------------------------------------------------------------------ state
     def _refresh(self, qdd_applied: np.ndarray) -> None:
@@ -497,7 +500,7 @@ class TransportCore:
     def tracking_error(self) -> np.ndarray:
         return self._clik.error
 
-    def _record(self, c_ddot, delta_u, qdd_ref, qdd_measured, report, command=None):
+    def _record(self, c_ddot, delta_u, qdd_ref, qdd_measured, report, command=None, ssm=None):
         violation = self._is_violation(self.field_value)
         robot_caused = violation and self.frozen_rate < -(
             self.safety.robot_rate_rtol * self.safety.field_min)
@@ -524,6 +527,7 @@ class TransportCore:
             moving_contact=contact and not stopped,
             protective_stop=stop,
             unavoidable_violation=unavoidable,
+            ssm=ssm,
         )
 
 

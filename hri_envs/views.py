@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import weakref
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -86,8 +86,7 @@ def run_policy_step(
     """Hold one policy action for ``control_per_policy`` ticks; stop early when the episode ends."""
     records: list[TickRecord] = []
     for _ in range(core.rates.control_per_policy):
-        rec = core.tick(c_ddot, delta_u)
-        rec = replace(rec, ssm=measure(core))  # the tick's SSM sample (hri_envs.ssm_metric)
+        rec = core.tick(c_ddot, delta_u, sample=measure)  # with its SSM sample (ssm_metric)
         records.append(rec)
         if (rec.contact and terminate_on_contact) or core.task_complete:
             break

@@ -68,8 +68,8 @@ def record_ticks(env: CooperativeTransportEnv, on_tick=None) -> list[TickRecord]
     core, records = env.core, []
     tick = core.tick
 
-    def spy(c_ddot, delta_u):
-        rec = tick(c_ddot, delta_u)
+    def spy(c_ddot, delta_u, **kwargs):
+        rec = tick(c_ddot, delta_u, **kwargs)
         records.append(rec)
         if on_tick is not None:
             on_tick(core)
