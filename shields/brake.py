@@ -35,9 +35,11 @@ import numpy as np
 from shields.state import ShieldState
 
 try:  # the compiled brake of the shield tick (numba is a runtime dependency)
+    from shields.tick_brake import _brake as _compiled_brake
     from shields.tick_brake import brake_stop_time as _compiled_stop_time
+    from shields.tick_layout import N_SO, S_BRAKE_C_DDOT, S_LAM, S_STOP_TIME, S_VIOLATION
 except ImportError:  # pragma: no cover - numba missing: the numpy reference
-    _compiled_stop_time = None
+    _compiled_brake = _compiled_stop_time = None
 
 #: Bisection steps for the least-violation rate when no rate meets the torque rows.
 BRAKE_BISECTIONS = 60
@@ -126,10 +128,23 @@ def brake_stop_time(qd: np.ndarray, mass_matrix: np.ndarray, bias: np.ndarray,
     return stop_time(qd, lam, dt)
 
 
-def protective_brake(state: ShieldState, torque_margin: float) -> Brake:
-    """The protective stop's action at ``state`` (see the module docstring)."""
+def protective_brake(state: ShieldState, torque_margin: float, *,
+                     backend: str = "numpy") -> Brake:
+    """The protective stop's action at ``state`` (see the module docstring).
+
+    ``backend="numba"`` runs the shield tick's compiled brake (shields.tick_brake: the
+    same numbers to rounding); ``"numpy"``, the default, is the reference.
+    """
     dt = state.dt
     qd = state.qd
+    if backend == "numba" and _compiled_brake is not None:
+        qdd, du, so = np.empty_like(qd), np.empty_like(qd), np.zeros(N_SO)
+        _compiled_brake(np.ascontiguousarray(qd, dtype=float), state.mass_matrix,
+                        state.bias, state.tau_max, state.clik_a, state.clik_b,
+                        float(state.c_dot), float(dt), float(torque_margin), qdd, du, so)
+        return Brake(rate=float(so[S_LAM]), qdd=qdd, c_ddot=float(so[S_BRAKE_C_DDOT]),
+                     delta_u=du, stop_time=float(so[S_STOP_TIME]),
+                     torque_violation=float(so[S_VIOLATION]))
     lam, violation = brake_rate(qd, state.mass_matrix, state.bias, state.tau_max,
                                 torque_margin, dt)
     qdd = -lam * qd

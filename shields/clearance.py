@@ -20,11 +20,18 @@ bound, so the barrier built on it never loosens near contact (docs/SHIELD.md, C.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from shields.state import ShieldState
+
+try:  # the compiled pairs of the shield tick (numba is a runtime dependency)
+    from shields.tick_clearance import clearance_pairs as _clearance_pairs
+    from shields.tick_layout import N_PRM, N_SO, P_C_HORIZON, S_CLR_MIN
+except ImportError:  # pragma: no cover - numba missing: the numpy reference
+    _clearance_pairs = None
 
 #: Floor on axis lengths and distances (m): shorter segments count as points.
 GEOMETRY_EPS = 1e-9
@@ -154,3 +161,34 @@ def clearances(state: ShieldState) -> Clearances | None:
         robot_jacobian=robot_jacobian.reshape(flat, -1), robot_drift=robot_drift.ravel(),
         robot_closing=robot_closing.ravel(), human_closing=human_closing.ravel(),
     )
+
+
+# The compiled pair pass with an infinite row horizon computes every pair exactly.
+if _clearance_pairs is not None:
+    _ALL_PAIRS = np.zeros(N_PRM)
+    _ALL_PAIRS[P_C_HORIZON] = np.inf
+
+
+def min_clearance(state: ShieldState, *, backend: str = "numba") -> float:
+    """``clearances(state).minimum()`` (inf without capsules, a human or pairs).
+
+    ``backend="numba"`` runs the shield tick's compiled pairs (shields.tick_clearance,
+    the same closest-point sequence: equal to rounding), ``"numpy"`` the reference.
+    """
+    if backend != "numba" or _clearance_pairs is None:
+        clr = clearances(state)
+        return math.inf if clr is None else clr.minimum()
+    if not state.has_bodies or state.human_p.shape[0] == 0:
+        return math.inf
+    radius = np.asarray(state.seg_radius, dtype=float)
+    used = np.flatnonzero(~np.isnan(radius))
+    bones = np.ascontiguousarray(state.human_bones, dtype=np.int64)
+    if used.size == 0 or bones.shape[0] == 0:
+        return math.inf
+    n_pairs = state.q.shape[0] * used.size * bones.shape[0]
+    so = np.zeros(N_SO)
+    _clearance_pairs(state.seg_p0, state.seg_p1, state.seg_v0, state.seg_v1,
+                     state.human_p, state.human_v, used, bones, radius[used],
+                     np.asarray(state.bone_radius, dtype=float), 0.0, 0.0, _ALL_PAIRS,
+                     np.empty((n_pairs, 8)), np.empty((n_pairs, 3), dtype=np.int64), so)
+    return float(so[S_CLR_MIN])

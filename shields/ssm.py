@@ -29,6 +29,11 @@ from shields.clearance import Clearances, clearances
 from shields.ssm_params import SSMParams
 from shields.state import ShieldState
 
+try:  # compiled (numba is a runtime dependency; the numpy form is the reference)
+    from shields.ssm_kernel import plan_accel_interval as _interval_kernel
+except ImportError:  # pragma: no cover - numba missing
+    _interval_kernel = None
+
 __all__ = ["PlanSeparation", "Separation", "plan_separation", "protective_separation",
            "separation"]
 
@@ -81,9 +86,11 @@ def human_approach_speed(state: ShieldState, params: SSMParams,
 
 
 def fastest_point_speed(seg_v0: np.ndarray, seg_v1: np.ndarray) -> float:
-    """Largest speed of a segment endpoint, (N, L, 3) each, m/s."""
-    return float(max(np.linalg.norm(seg_v0, axis=-1).max(initial=0.0),
-                     np.linalg.norm(seg_v1, axis=-1).max(initial=0.0)))
+    """Largest speed of a segment endpoint, (N, L, 3) each, m/s (the largest squared
+    speed's root: the same number as the largest norm, sqrt being monotone)."""
+    v0, v1 = np.asarray(seg_v0), np.asarray(seg_v1)
+    return math.sqrt(max(float((v0 * v0).sum(axis=-1).max(initial=0.0)),
+                         float((v1 * v1).sum(axis=-1).max(initial=0.0))))
 
 
 def protective_separation(
@@ -164,7 +171,8 @@ MOVING_SPEED = 0.01
 
 
 def plan_separation(state: ShieldState, params: SSMParams, clr: Clearances | None = None,
-                    brake: Brake | None = None, *, lookahead: float = 0.0) -> PlanSeparation:
+                    brake: Brake | None = None, *, lookahead: float = 0.0,
+                    backend: str = "numpy") -> PlanSeparation:
     """The quadratic model of S_p over c_dot at ``state`` (module docstring).
 
     While the robots move on the plan (c_dot >= MOVING_C_DOT) the model scales their
@@ -179,7 +187,7 @@ def plan_separation(state: ShieldState, params: SSMParams, clr: Clearances | Non
     t_r = params.reaction_time(state.dt) + lookahead
     s0 = v_h * t_r + params.fixed_terms
     if brake is None:
-        brake = protective_brake(state, params.torque_margin)
+        brake = protective_brake(state, params.torque_margin, backend=backend)
     v_r = fastest_point_speed(state.seg_v0, state.seg_v1)
     t_s = float(brake.stop_time)
     if state.c_dot >= MOVING_C_DOT and v_r >= MOVING_SPEED and 0.0 < t_s < math.inf:
@@ -190,15 +198,24 @@ def plan_separation(state: ShieldState, params: SSMParams, clr: Clearances | Non
                                 np.einsum("nlij,nj->nli", state.seg_jac1, b))
         if k <= 0.0:   # the plan does not move the robots here
             return PlanSeparation(s0, 0.0, 0.0, 0.0, math.inf, v_h)
-        lam = protective_brake(dataclasses.replace(state, qd=b), params.torque_margin).rate
+        lam = protective_brake(dataclasses.replace(state, qd=b), params.torque_margin,
+                               backend=backend).rate
     if lam <= 0.0:
         return PlanSeparation(s0, math.inf, math.inf, k, 0.0, v_h)
     return PlanSeparation(s0, v_h / lam + k * t_r, k / (2.0 * lam), k, lam, v_h)
 
 
-def plan_accel_interval(state: ShieldState, torque_margin: float) -> tuple[float, float]:
+def plan_accel_interval(state: ShieldState, torque_margin: float, *,
+                        backend: str = "numpy") -> tuple[float, float]:
     """The c_ddot interval with delta_u = 0 in which every torque row (35, exact form)
-    holds: ``|M (a + b c_ddot) + h| <= (1 - margin) tau_max`` (lo > hi: none)."""
+    holds: ``|M (a + b c_ddot) + h| <= (1 - margin) tau_max`` (lo > hi: none).
+
+    ``backend="numba"``: shields.ssm_kernel (the same interval to rounding).
+    """
+    if backend == "numba" and _interval_kernel is not None:
+        lo, hi = _interval_kernel(state.mass_matrix, state.bias, state.clik_a, state.clik_b,
+                                  state.tau_max, float(torque_margin))
+        return float(lo), float(hi)
     tau = np.tile((1.0 - torque_margin) * state.tau_max, state.q.shape[0])
     base = (np.einsum("nij,nj->ni", state.mass_matrix, state.clik_a) + state.bias).ravel()
     coef = np.einsum("nij,nj->ni", state.mass_matrix, state.clik_b).ravel()

@@ -39,9 +39,9 @@ from typing import Any
 import numpy as np
 
 from shields.brake import protective_brake
-from shields.clearance import clearances
+from shields.clearance import clearances, min_clearance
 from shields.errors import ShieldConfigError
-from shields.filter import STATUSES
+from shields.filter import BACKENDS, STATUSES
 from shields.ssm import REST_SPEED, plan_accel_interval, plan_separation
 from shields.ssm_params import SSMParams
 from shields.state import ControlCommand, ShieldState
@@ -112,11 +112,16 @@ class SSMFilter:
 
     Args:
         params: the separation's constants and the restart rule.
+        backend: "numba" (the shield tick's compiled brake and capsule pairs, the
+            default) or "numpy" (the reference: shields.brake, shields.clearance).
     """
 
-    def __init__(self, params: SSMParams | None = None) -> None:
+    def __init__(self, params: SSMParams | None = None, *, backend: str = "numba") -> None:
         if params is not None and not isinstance(params, SSMParams):
             raise ShieldConfigError(f"params must be an SSMParams, got {params!r}")
+        if backend not in BACKENDS:
+            raise ShieldConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        self.backend = backend
         self.params = params if params is not None else SSMParams()
         self._counts = dict.fromkeys(STATUSES, 0)
         self.start_episode()
@@ -160,12 +165,15 @@ class SSMFilter:
             raise ShieldConfigError(f"c_ddot must be finite, got {c_ddot}")
         c_ddot = float(c_ddot)
         p, dt = self.params, state.dt
-        clr = clearances(state)
-        distance = math.inf if clr is None or not clr.n_pairs else clr.minimum()
-        brake = protective_brake(state, p.torque_margin)
-        model = plan_separation(state, p, clr, brake, lookahead=dt)
+        if p.human_speed_mode == "constant":  # D alone: the least clearance
+            clr, distance = None, min_clearance(state, backend=self.backend)
+        else:  # the measured closing speed reads every pair
+            clr = clearances(state)
+            distance = math.inf if clr is None or not clr.n_pairs else clr.minimum()
+        brake = protective_brake(state, p.torque_margin, backend=self.backend)
+        model = plan_separation(state, p, clr, brake, lookahead=dt, backend=self.backend)
         allowed = model.allowed(distance)
-        lo, hi = plan_accel_interval(state, p.torque_margin)
+        lo, hi = plan_accel_interval(state, p.torque_margin, backend=self.backend)
         lo_box, hi_box = -state.c_ddot_max, state.c_ddot_max
         floor = max(lo, lo_box) if lo <= hi else lo_box
         at_rest = float(np.max(np.abs(state.qd), initial=0.0)) <= REST_SPEED

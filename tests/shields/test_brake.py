@@ -83,9 +83,10 @@ def test_impossible_torques_give_the_least_violation() -> None:
                                                 (0.5, 2)])
 def test_the_stop_time_from_the_dynamics_is_the_brakes_in_both_backends(
         speed: float, overload: float) -> None:
-    """brake_stop_time (the SSM metric's per-tick path, compiled and numpy) against
-    protective_brake's stop time, at rest, slow, fast and with h beyond the torque
-    limits (no admissible rate: the least-violation search)."""
+    """brake_stop_time (the SSM metric's per-tick path, compiled and numpy) and the
+    compiled protective_brake against the numpy protective_brake, at rest, slow, fast
+    and with h beyond the torque limits (no admissible rate: the least-violation
+    search)."""
     rng = np.random.default_rng(int(speed * 10) + 3)
     infeasible = 0
     for _ in range(20):
@@ -98,4 +99,10 @@ def test_the_stop_time_from_the_dynamics_is_the_brakes_in_both_backends(
         args = (state.qd, state.mass_matrix, state.bias, state.tau_max, MARGIN, state.dt)
         assert brake_stop_time(*args, backend="numpy") == brake.stop_time
         assert brake_stop_time(*args) == pytest.approx(brake.stop_time, rel=1e-12, abs=0.0)
+        fast = protective_brake(state, MARGIN, backend="numba")  # the whole compiled brake
+        for name in ("rate", "c_ddot", "stop_time", "torque_violation"):
+            assert getattr(fast, name) == pytest.approx(getattr(brake, name), rel=1e-12,
+                                                        abs=1e-12), name
+        np.testing.assert_allclose(fast.qdd, brake.qdd, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(fast.delta_u, brake.delta_u, rtol=1e-12, atol=1e-12)
     assert (infeasible > 0) == (overload > 0)  # the control: the search ran

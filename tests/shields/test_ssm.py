@@ -179,7 +179,8 @@ def test_the_filter_caps_c_dot_where_the_policy_would_not_and_zeroes_delta_u() -
 def test_a_person_within_the_rest_separation_stops_the_robots() -> None:
     state = bodies(on_plan(0.8), 0.3)            # clearance < S_p at rest (0.374 m)
     out = SSMFilter().filter(state, c_ddot=0.0, delta_u=np.zeros((N, J)))
-    brake = protective_brake(state, SSMParams().torque_margin)
+    # the filter's brake (compiled by default: the reference's numbers to rounding)
+    brake = protective_brake(state, SSMParams().torque_margin, backend="numba")
     assert out.report.status == "stopped" and out.command.protective_stop
     assert not out.command.unavoidable            # SSM makes no claim about F-bar
     assert out.command.c_ddot == brake.c_ddot
@@ -220,3 +221,23 @@ def test_plan_accel_interval_is_the_torque_rows() -> None:
         qdd = state.clik_a + state.clik_b * c_ddot
         tau = np.einsum("nij,nj->ni", state.mass_matrix, qdd) + state.bias
         assert bool(np.all(np.abs(tau) <= 0.98 * TAU_MAX + 1e-9)) == inside
+
+
+@pytest.mark.parametrize("case", ["plan", "random", "no_plan", "overloaded"])
+def test_the_compiled_plan_accel_interval_is_the_references(case: str) -> None:
+    """backend="numba" against the numpy form: on the plan, random drifts, a plan that
+    does not move the joints (b = 0: unbounded) and h beyond the limits (empty)."""
+    rng = np.random.default_rng(len(case))
+    for _ in range(10):
+        state = on_plan(float(rng.uniform(0.2, 1.0))) if case == "plan" else random_state(rng)
+        if case == "no_plan":
+            state = dataclasses.replace(state, clik_b=np.zeros_like(state.clik_b))
+        if case == "overloaded":
+            state = dataclasses.replace(state, clik_b=np.zeros_like(state.clik_b),
+                                        bias=state.bias + 2.0 * state.tau_max)
+        ref = plan_accel_interval(state, 0.02)
+        fast = plan_accel_interval(state, 0.02, backend="numba")
+        assert fast == pytest.approx(ref, rel=1e-12, abs=1e-12)
+        expect = {"no_plan": (-math.inf, math.inf), "overloaded": (math.inf, -math.inf)}
+        if case in expect:   # the control: the two special branches are taken
+            assert ref == expect[case]

@@ -119,3 +119,42 @@ def test_the_ssm_shield_keeps_the_separation_the_unshielded_run_breaks() -> None
     assert bare["ssm_violation_ticks"] > 100 and bare["min_margin"] < -1.0
     assert shielded["ssm_violation_ticks"] == 0 and shielded["min_margin"] >= 0.0
     assert shielded["slowed"] > 0 and shielded["min_distance"] > bare["min_distance"]
+
+
+def test_the_compiled_filter_decides_as_the_numpy_reference_on_every_tick() -> None:
+    """SSMFilter's compiled brake and least clearance (backend="numba", the default)
+    against the numpy reference on the same states of a run in which the person comes
+    within S_p: the same status, reason and active bounds, the same command to rounding."""
+    from shields import SSMFilter
+    from shields.clearance import clearances, min_clearance
+
+    fast, ref = SSMFilter(), SSMFilter(backend="numpy")
+    seen = {"stopped": 0, "ssm_speed": 0, "near": 0}
+
+    def both(state, c_ddot, delta_u):
+        a, b = fast.filter(state, c_ddot, delta_u), ref.filter(state, c_ddot, delta_u)
+        ra, rb = a.report, b.report
+        assert (ra.status, ra.reason, ra.active) == (rb.status, rb.reason, rb.active)
+        assert a.command.c_ddot == pytest.approx(b.command.c_ddot, rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(a.command.delta_u, b.command.delta_u, rtol=0, atol=1e-12)
+        for name in ("clearance", "separation", "stop_time", "c_dot_allowed"):
+            assert getattr(ra, name) == pytest.approx(getattr(rb, name), rel=1e-9), name
+        clr = clearances(state)
+        assert min_clearance(state) == pytest.approx(clr.minimum(), rel=1e-12, abs=1e-15)
+        seen["stopped"] += ra.status == "stopped"
+        seen["ssm_speed"] += "ssm_speed" in ra.active
+        seen["near"] += ra.clearance < 1.0
+        return a.command
+
+    env = CooperativeTransportEnv(policy_hz=100.0, max_episode_time=45.0,
+                                  terminate_on_contact=False, fidelity="ideal")
+    env.core.set_control_filter(both)
+    policy = PaperController()
+    obs, _ = env.reset(seed=0)
+    done = False
+    while not done:
+        obs, _, term, trunc, _ = env.step(policy.predict(obs)[0])
+        done = term or trunc
+    env.close()
+    # the control: the run reached the stop, the speed cap and the person's vicinity
+    assert min(seen.values()) > 10, seen
