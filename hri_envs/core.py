@@ -313,7 +313,7 @@ class TransportCore:
         c_ddot, delta_u = command.c_ddot, command.delta_u
         dt = self.dt
         if self.clamp_time_scaling:
-            c_ddot = float(np.clip(c_ddot, -self.c_dot / dt, (1.0 - self.c_dot) / dt))
+            c_ddot = min(max(float(c_ddot), -self.c_dot / dt), (1.0 - self.c_dot) / dt)
         qdd_ref = self._clik.a + self._clik.b * c_ddot + delta_u
         report = self.sim.run_inner_loop(qdd_ref, self.rates.physics_per_control)
         self.c += self.c_dot * dt + 0.5 * c_ddot * dt**2

@@ -462,13 +462,15 @@ class BulletWorld:
     def _ideal_period(self, qdd_ref: np.ndarray, n_steps: int) -> InnerLoopReport:
         """One control period with ideal actuators: exact integration of the acceleration
         that the clipped computed torque gives at the period's start."""
-        q, qd = self.joint_state()
+        if self._state is None:
+            self._state = self._read_state()
+        q, qd = self._state  # read only: the new state replaces them
         tau = self._inverse_dynamics(q, qd, qdd_ref)  # the paper loop's first torque
-        clipped = np.clip(tau, -self.tau_max, self.tau_max)
-        hit = np.abs(clipped - tau) > 0.0
+        clipped = np.minimum(np.maximum(tau, -self.tau_max), self.tau_max)
+        hit = clipped != tau
         qdd = qdd_ref
         if hit.any():  # the acceleration the clipped torques give: M qdd = tau - h
-            mass, h = self.mass_matrix(q), self.bias(q, qd)
+            mass, h = self.current_dynamics()  # M(q), h(q, qd) of this state
             qdd = np.linalg.solve(mass, (clipped - h)[..., None])[..., 0]
         period = n_steps * self.dt
         q_new = q + qd * period + (0.5 * period * period) * qdd
