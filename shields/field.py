@@ -57,6 +57,7 @@ from shields.field_quadrature import D_EPS, M_D, _integrate, _pair_sums  # noqa:
 try:  # the compiled kernel (numba is a runtime dependency; numpy is the reference)
     from shields.field_kernel import field_kernel as _field_kernel
     from shields.field_kernel import rule_tables as _rule_tables
+    from shields.field_kernel import twins as _twins
 except ImportError:  # pragma: no cover - numba missing: the numpy reference
     _field_kernel = None
 BACKENDS = ("numba", "numpy")
@@ -285,6 +286,34 @@ def evaluate_fields(
     if not variants:
         return []
     seg = _segments(seg_p0, seg_p1, seg_v0, seg_v1)
+    # the common case: every human array already as the kernel takes it (C-contiguous
+    # float64 (n_o, 3)); anything else goes through _humans' conversion and messages
+    shape = getattr(human_p, "shape", None)
+    fast = shape is not None and len(shape) == 2 and shape[1] == 3 and shape[0] > 0 \
+        and _contiguous((human_p,), shape)
+    if not fast:
+        return _fields_converted(seg, human_p, variants, prm)
+    vs, accs, flags = [], [], []
+    for v, a, g in variants:
+        if not _contiguous((v, a), shape):
+            return _fields_converted(seg, human_p, variants, prm)
+        vs.append(v)
+        accs.append(a)
+        flags.append(g)
+    gated = tuple(bool(g) for g in flags)
+    if len(vs) == 1:
+        return _compiled(seg, human_p, vs[0][None], accs[0][None], prm, _GATED[gated[0]],
+                         _ONE_TWIN)
+    hv, ha = np.array(vs), np.array(accs)
+    # twins: the first variant with the same velocities and accelerations (equal arrays;
+    # the same objects are equal arrays, or not finite, which the kernel refuses)
+    return _compiled(seg, human_p, hv, ha, prm, _gated_flags(gated), _twins(hv, ha))
+
+
+def _fields_converted(seg: tuple[np.ndarray, ...], human_p: object, variants: tuple,
+                      prm: FieldParams) -> list[FieldEvaluation]:
+    """evaluate_fields' compiled pass for human arrays that _humans must validate and
+    convert first."""
     rows = [_humans(human_p, v, a) for v, a, _ in variants]
     # twins: the first variant with the same velocities and accelerations (the same
     # objects, or equal arrays)
@@ -297,6 +326,13 @@ def evaluate_fields(
     return _compiled(seg, rows[0][0], hv, ha, prm,
                      np.array([bool(g) for _, _, g in variants], dtype=np.bool_),
                      np.array(twin, dtype=np.int64))
+
+
+@lru_cache(maxsize=64)
+def _gated_flags(gated: tuple[bool, ...]) -> np.ndarray:
+    out = np.array(gated, dtype=np.bool_)
+    out.flags.writeable = False
+    return out
 
 
 def _contiguous(arrays: tuple, shape: tuple[int, ...]) -> bool:

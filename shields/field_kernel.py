@@ -527,3 +527,27 @@ def rule_tables(nodes: int, width: float) -> tuple[np.ndarray, np.ndarray, np.nd
     """Gauss-Legendre nodes and weights on [-1, 1], and the speed grading (sorted)."""
     x, w = np.polynomial.legendre.leggauss(nodes)
     return x, w, np.ascontiguousarray(_rule(nodes, width)[2][:, 0])
+
+
+@njit(types.Array(types.int64, 1, "C")(_in(3), _in(3)), **_OPTS)
+def twins(hv, ha):
+    """field_kernel's twin (V,) for the variants' velocities and accelerations hv, ha
+    (V, n_o, 3): the first variant whose arrays equal variant v's element by element
+    (as numpy's array_equal compares them), v itself when none before it does."""
+    n_v, n_o = hv.shape[0], hv.shape[1]
+    twin = np.empty(n_v, dtype=np.int64)
+    for v in range(n_v):
+        twin[v] = v
+        for k in range(v):
+            same = True
+            for j in range(n_o):
+                for a in range(3):
+                    if hv[k, j, a] != hv[v, j, a] or ha[k, j, a] != ha[v, j, a]:
+                        same = False
+                        break
+                if not same:
+                    break
+            if same:
+                twin[v] = k
+                break
+    return twin

@@ -146,3 +146,24 @@ def test_batched_gated_and_ungated_of_one_human_equal_single_calls(v_max):
     if v_max == 1.0:  # every point faster than m_h: the gate changes nothing
         assert ungated.value == gated.value
         np.testing.assert_array_equal(ungated.W1, gated.W1)
+
+
+def test_twins_follow_array_equal_and_inputs_of_other_layouts_give_the_same_fields():
+    from shields.field_kernel import twins
+
+    cfg = random_config(np.random.default_rng(13), n=3, n_seg=8, n_o=15, v_max=0.3)
+    p0, p1, v0, v1, _, _, hp, hv, ha = cfg
+    zero, neg_zero = np.zeros_like(hv), -np.zeros_like(hv)
+    stack_v = np.array([hv, zero, neg_zero, hv.copy(), zero])
+    stack_a = np.array([ha, zero, zero, ha, ha])
+    np.testing.assert_array_equal(twins(stack_v, stack_a), [0, 1, 1, 0, 4])
+    variants = ((hv, ha, True), (zero, zero, True), (neg_zero, zero, False))
+    fast = evaluate_fields(p0, p1, v0, v1, hp, variants)
+    # a Fortran-ordered array and lists: the converted path, the same numbers
+    slow = evaluate_fields(p0, p1, v0, v1, np.asfortranarray(hp),
+                           tuple((v.tolist(), a, g) for v, a, g in variants))
+    for a, b in zip(fast, slow, strict=True):
+        assert a.value == b.value and a.w == b.w and a.n_nodes == b.n_nodes
+        np.testing.assert_array_equal(a.W0, b.W0)
+        np.testing.assert_array_equal(a.W1, b.W1)
+        np.testing.assert_array_equal(a.per_robot, b.per_robot)
