@@ -46,7 +46,7 @@ from shields.qp import (
     solve_function,
 )
 from shields.state import ControlCommand, ShieldState
-from shields.supervisor import Checks, Supervisor
+from shields.supervisor import Supervisor
 
 try:  # the compiled tick (numba is a runtime dependency; numpy is the reference)
     from shields import tick_arrays as _arrays
@@ -476,12 +476,9 @@ class SafetyFilter:
         m, n_x = work.m, work.n_x
         n_bar, n_kept = io[_lay.I_N_BAR], io[_lay.I_N_KEPT]
         n_rows = m + n_kept
-        flags = barb[:n_bar, n_x + 4].tolist()
-        names = work.barrier_names(srcb[2 * m:].reshape(-1, 3), n_bar)
-        blocked = tuple(names[b] for b in range(n_bar) if flags[b] == 2.0)
-        qvec = work.qvec.copy()
-        builder = _arrays.CompiledQP(work, self._cost_matrix(n_x), qvec, Cb, barb, srcb,
-                                     n_rows, n_bar, names, flags, blocked,
+        builder = _arrays.CompiledQP(work, self._cost_matrix(n_x), work.qvec.copy(), Cb,
+                                     barb, srcb, n_rows, n_bar,
+                                     barb[:n_bar, n_x + 4].tolist(),
                                      (so[_lay.S_C_LO], so[_lay.S_C_HI]))
         at_rest = so[_lay.S_MAX_QD] <= prm.stop.rest_speed
         approach, release_ok = _arrays.approach(so, io, prm)
@@ -512,16 +509,17 @@ class SafetyFilter:
         du_out.flags.writeable = False
         fs_t = work.fs[0].tolist()
         total_value, lower_value = float(total.value), float(lower.value)
-        report = ShieldReport(
-            status=decision.status, reason=decision.reason,
-            unavoidable=decision.unavoidable, onset=onset, slack=float(slack),
-            correction=correction, solve_time_s=solve_time,
-            filter_time_s=time.perf_counter() - start,
-            active=active, field=total_value, field_margin=total_value - state.field_min,
-            lower_margin=lower_value - state.field_min, clearance=so[_lay.S_CLR_MIN],
-            stop_time=so[_lay.S_STOP_TIME], mu1=fs_t[1], mu2=mu2, mu3=fs_t[2],
-            residual=res, solver=solver if decision.apply_qp else None,
-        )
+        # ShieldReport's fields in their order, without __init__'s per-field setattr
+        report = object.__new__(ShieldReport)
+        report.__dict__.update({
+            "status": decision.status, "reason": decision.reason,
+            "unavoidable": decision.unavoidable, "onset": onset, "slack": float(slack),
+            "correction": correction, "solve_time_s": solve_time,
+            "filter_time_s": time.perf_counter() - start, "active": active,
+            "field": total_value, "field_margin": total_value - state.field_min,
+            "lower_margin": lower_value - state.field_min, "clearance": so[_lay.S_CLR_MIN],
+            "stop_time": so[_lay.S_STOP_TIME], "mu1": fs_t[1], "mu2": mu2, "mu3": fs_t[2],
+            "residual": res, "solver": solver if decision.apply_qp else None})
         command = ControlCommand(c_out, du_out, protective_stop=not decision.apply_qp,
                                  unavoidable=decision.unavoidable, onset=onset)
         self.last = FilterResult(command, report, builder)
@@ -545,10 +543,9 @@ class SafetyFilter:
             t0 = time.perf_counter()
             x, solver, infeasible, failed, res = solve()
             solve_time = time.perf_counter() - t0
-        checks = Checks(qp_ok=x is not None or not need_qp, solver_failed=failed,
-                        infeasible=infeasible, approach=approach, at_rest=at_rest,
-                        release_ok=release_ok and need_qp)
-        return x, solver, res, solve_time, self.supervisor.step(checks, dt)
+        decision = self.supervisor.decide(x is not None or not need_qp, failed, infeasible,
+                                          approach, at_rest, release_ok and need_qp, dt)
+        return x, solver, res, solve_time, decision
 
     def _solve_compiled(
         self, builder: _arrays.CompiledQP, holds: bool, work: _arrays.TickWork,

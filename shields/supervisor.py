@@ -93,43 +93,51 @@ class Supervisor:
         self._reason: str | None = None
 
     def step(self, checks: Checks, dt: float) -> Decision:
-        danger = self._danger(checks)
+        return self.decide(checks.qp_ok, checks.solver_failed, checks.infeasible,
+                           checks.approach, checks.at_rest, checks.release_ok, dt)
+
+    def decide(self, qp_ok: bool, solver_failed: bool, infeasible: str | None,
+               approach: str | None, at_rest: bool, release_ok: bool,
+               dt: float) -> Decision:
+        """:meth:`step` on the fields of :class:`Checks` as plain arguments."""
+        if solver_failed:
+            danger = f"solver: {infeasible}"
+        elif not qp_ok:
+            danger = f"infeasible: {infeasible}"
+        else:
+            danger = approach
         if self.mode == "move":
             if danger is None:
                 self._certified = True
-                return Decision(True, "optimal", None, False)
+                return _APPLY_QP
             self.mode = "stop"
-            self._clean = self._certified and not checks.solver_failed
+            self._clean = self._certified and not solver_failed
             onset = self._clean
             self._release_clock = 0.0
             self._reason = danger
         else:
             onset = False
-            ready = danger is None and checks.at_rest and checks.release_ok
+            ready = danger is None and at_rest and release_ok
             self._release_clock = self._release_clock + dt if ready else 0.0
             if ready and self._release_clock >= self.release_time - 1e-12:
                 self.mode = "move"
                 self._certified = True
                 self._clean = False
-                return Decision(True, "optimal", None, False)
+                return _APPLY_QP
             if danger is not None:
                 self._reason = danger
         self._certified = False
-        if checks.at_rest:
+        if at_rest:
             self._clean = False  # the brake has done its work: nothing left to excuse
-        if checks.solver_failed:
+        if solver_failed:
             status = "fallback"
-        elif checks.infeasible is not None:
+        elif infeasible is not None:
             status = "relaxed"
         else:
             status = "stopped"
         reason = danger if danger is not None else f"holding since: {self._reason}"
         return Decision(False, status, reason, self._clean, onset and self._clean)
 
-    @staticmethod
-    def _danger(checks: Checks) -> str | None:
-        if checks.solver_failed:
-            return f"solver: {checks.infeasible}"
-        if not checks.qp_ok:
-            return f"infeasible: {checks.infeasible}"
-        return checks.approach
+
+#: The decision to apply the QP's point (immutable: one instance serves every tick).
+_APPLY_QP = Decision(True, "optimal", None, False)

@@ -88,16 +88,32 @@ _FIELD_ROWS = ("field", "robot_share", "lower_bound")
 
 
 class CompiledQP:
-    """The ShieldQP of a compiled tick, built from its arrays when it is asked for."""
+    """The ShieldQP of a compiled tick, built from its arrays when it is asked for.
+
+    ``flags`` (n_bar,): each barrier row's kind (1.0 kept, 2.0 blocked); the rows' names
+    are formed on first use (``names``), for a blocked row, an active one or the QP.
+    """
 
     def __init__(self, work: TickWork, P: np.ndarray, q: np.ndarray, Cb: np.ndarray,
                  barb: np.ndarray, srcb: np.ndarray, n_rows: int, n_bar: int,
-                 names: list[str], flags: list[float], blocked: tuple[str, ...],
-                 c_bounds: tuple[float, float]) -> None:
+                 flags: list[float], c_bounds: tuple[float, float]) -> None:
         self.work, self.P, self.q, self.Cb, self.barb, self.srcb = work, P, q, Cb, barb, srcb
-        self.n_rows, self.n_bar, self.names, self.flags = n_rows, n_bar, names, flags
-        self.blocked, self.c_bounds = blocked, c_bounds
+        self.n_rows, self.n_bar, self.flags = n_rows, n_bar, flags
+        self.c_bounds = c_bounds
+        self._names: list[str] | None = None
         self._qp: ShieldQP | None = None
+        self.blocked: tuple[str, ...] = ()
+        if 2.0 in flags:
+            names = self.names
+            self.blocked = tuple(names[b] for b in range(n_bar) if flags[b] == 2.0)
+
+    @property
+    def names(self) -> list[str]:
+        """The barrier rows' names (TickWork.barrier_names)."""
+        if self._names is None:
+            self._names = self.work.barrier_names(
+                self.srcb[2 * self.work.m:].reshape(-1, 3), self.n_bar)
+        return self._names
 
     def compact(self) -> tuple[np.ndarray, ...]:
         """(P, q, C, lower, upper) for DaqpSolve.solve_compact."""
@@ -123,15 +139,17 @@ class CompiledQP:
 
     def active_names(self, flags: np.ndarray) -> tuple[str, ...]:
         """active_rows from apply_point's flags: the upper sides, then the lower sides."""
-        up = np.flatnonzero(flags & 1).tolist()
-        lo = np.flatnonzero(flags & 2).tolist()
-        if not up and not lo:
+        rows = np.flatnonzero(flags).tolist()
+        if not rows:
             return ()
-        lo_names, up_names = self._row_names()
-        m = self.work.m
-        kept = [self.names[b] for b in range(self.n_bar) if self.flags[b] == 1.0]
-        return tuple(up_names[k] if k < m else kept[k - m] for k in up) + tuple(
-            lo_names[k] if k < m else kept[k - m] for k in lo)
+        sides = flags.tolist()
+        work, m, src = self.work, self.work.m, self.srcb
+        lo_table, hi_table = _name_tables(work.n, work.n_j, work.torque)
+        kept = [] if rows[-1] < m else [
+            self.names[b] for b in range(self.n_bar) if self.flags[b] == 1.0]
+        return tuple(hi_table[src[m + k], k] if k < m else kept[k - m]
+                     for k in rows if sides[k] & 1) + tuple(
+            lo_table[src[k], k] if k < m else kept[k - m] for k in rows if sides[k] & 2)
 
     def __call__(self) -> ShieldQP:
         if self._qp is None:
