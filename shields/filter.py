@@ -427,8 +427,11 @@ class SafetyFilter:
         work = self._work.get(key)
         if work is None:
             work = self._work[key] = _arrays.TickWork(n, n_j, n_l, n_b, prm)
-        fs = self._fields(state)
-        total, frozen, lower = fs.total, fs.frozen, fs.lower
+        total, frozen, lower = state.field, state.frozen_field, state.lower_field
+        if self._fields is not evaluate_tick_fields or total is None or frozen is None \
+                or lower is None:  # (evaluate_tick_fields takes the env's when it has all)
+            fs = self._fields(state)
+            total, frozen, lower = fs.total, fs.frozen, fs.lower
         if prm.torque_rows == "paper":
             try:
                 acc_lo, acc_hi = _arrays.paper_torque_bounds(state, prm)
@@ -559,7 +562,8 @@ class SafetyFilter:
 
         def attempt(solve: Any) -> Any:
             if type(solve) is DaqpSolve:
-                return work.x0.copy() if holds else solve.solve_compact(*builder.compact())
+                return work.x0.copy() if holds else solve.solve_compact(
+                    *builder.compact(copy=False))
             return solve(builder())
 
         return self._retry(attempt, builder.residual)

@@ -68,6 +68,7 @@ class TickWork:
         self.no_radius = np.zeros(0)
         self.no_bones = np.zeros((0, 2), dtype=np.int64)
         self.out = np.empty(3)
+        self.name_tables = _name_tables(n, n_j, exact)  # the hard rows' names, per side
         self._names: dict[tuple[int, int, int], str] = {}
 
     def __reduce__(self) -> tuple:
@@ -94,6 +95,9 @@ class CompiledQP:
     are formed on first use (``names``), for a blocked row, an active one or the QP.
     """
 
+    __slots__ = ("work", "P", "q", "Cb", "barb", "srcb", "n_rows", "n_bar", "flags",
+                 "c_bounds", "blocked", "_names", "_qp")
+
     def __init__(self, work: TickWork, P: np.ndarray, q: np.ndarray, Cb: np.ndarray,
                  barb: np.ndarray, srcb: np.ndarray, n_rows: int, n_bar: int,
                  flags: list[float], c_bounds: tuple[float, float]) -> None:
@@ -115,11 +119,15 @@ class CompiledQP:
                 self.srcb[2 * self.work.m:].reshape(-1, 3), self.n_bar)
         return self._names
 
-    def compact(self) -> tuple[np.ndarray, ...]:
-        """(P, q, C, lower, upper) for DaqpSolve.solve_compact."""
+    def compact(self, copy: bool = True) -> tuple[np.ndarray, ...]:
+        """(P, q, C, lower, upper) for DaqpSolve.solve_compact; ``copy=False`` gives
+        lower and upper as views into the kernel's rows (solve_compact reads them into
+        arrays of its own)."""
         n_x, rows = self.work.n_x, self.Cb[: self.n_rows]
-        return (self.P, self.q, np.ascontiguousarray(rows[:, :n_x]), rows[:, n_x].copy(),
-                rows[:, n_x + 1].copy())
+        lower, upper = rows[:, n_x], rows[:, n_x + 1]
+        if copy:
+            lower, upper = lower.copy(), upper.copy()
+        return self.P, self.q, np.ascontiguousarray(rows[:, :n_x]), lower, upper
 
     def residual(self, x: object) -> float:
         """shields.qp.residual of x (inf when it is not a finite vector of the QP's size)."""
@@ -139,17 +147,21 @@ class CompiledQP:
 
     def active_names(self, flags: np.ndarray) -> tuple[str, ...]:
         """active_rows from apply_point's flags: the upper sides, then the lower sides."""
-        rows = np.flatnonzero(flags).tolist()
+        rows = flags.nonzero()[0].tolist()
         if not rows:
             return ()
-        sides = flags.tolist()
         work, m, src = self.work, self.work.m, self.srcb
-        lo_table, hi_table = _name_tables(work.n, work.n_j, work.torque)
+        lo_table, hi_table = work.name_tables
         kept = [] if rows[-1] < m else [
             self.names[b] for b in range(self.n_bar) if self.flags[b] == 1.0]
-        return tuple(hi_table[src[m + k], k] if k < m else kept[k - m]
-                     for k in rows if sides[k] & 1) + tuple(
-            lo_table[src[k], k] if k < m else kept[k - m] for k in rows if sides[k] & 2)
+        up, lo = [], []
+        for k in rows:
+            side = flags.item(k)
+            if side & 1:
+                up.append(hi_table[src.item(m + k), k] if k < m else kept[k - m])
+            if side & 2:
+                lo.append(lo_table[src.item(k), k] if k < m else kept[k - m])
+        return (*up, *lo)
 
     def __call__(self) -> ShieldQP:
         if self._qp is None:
