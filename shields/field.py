@@ -300,11 +300,11 @@ def evaluate_fields(
         vs.append(v)
         accs.append(a)
         flags.append(g)
-    gated = tuple(bool(g) for g in flags)
+    gated = tuple(map(bool, flags))
     if len(vs) == 1:
         return _compiled(seg, human_p, vs[0][None], accs[0][None], prm, _GATED[gated[0]],
                          _ONE_TWIN)
-    hv, ha = np.array(vs), np.array(accs)
+    hv, ha = np.array((vs, accs))  # (V, n_o, 3) each, C-contiguous views of one copy
     # twins: the first variant with the same velocities and accelerations (equal arrays;
     # the same objects are equal arrays, or not finite, which the kernel refuses)
     return _compiled(seg, human_p, hv, ha, prm, _gated_flags(gated), _twins(hv, ha))
