@@ -41,7 +41,7 @@ def clearance_pairs(seg_p0, seg_p1, seg_v0, seg_v1, human_p, human_v, used, bone
     largest endpoint speed and the human's mean speed, pass the approach test and the
     release margins, and it is not below the least clearance found (written to so as
     S_CLR_MIN, exact). Every pair within the horizon is computed exactly, and every
-    test reads the same outcome as over all pairs (shields.filter._approach)."""
+    test reads the same outcome as over all pairs (shields.filter_reference, _approach)."""
     n = seg_p0.shape[0]
     n_o = human_p.shape[0]
     n_b = bones.shape[0]

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-# prm: the parameters, packed once per filter (shields.filter._pack_params)
+# prm: the parameters, packed once per filter (shields.tick_arrays.pack_params)
 (P_GAMMA_F, P_GAMMA_C, P_K0, P_K1, P_GAMMA_V, P_DELTA1, P_DELTA2, P_TORQUE_MARGIN,
  P_EPS, P_C_MIN, P_C_DECEL, P_C_GAMMA, P_C_HORIZON, P_C_MAX_ROWS, P_C_RELEASE,
  P_REACTION, P_REST, P_RELEASE_MARGIN, P_EXACT, N_PRM) = range(20)
