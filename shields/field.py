@@ -345,13 +345,27 @@ def _contiguous(arrays: tuple, shape: tuple[int, ...]) -> bool:
     return True
 
 
+def _float_arrays(arrays: tuple, shape: tuple[int, ...]) -> bool:
+    """Whether every array is a float64 ndarray of the shape, in any layout."""
+    for a in arrays:
+        if type(a) is not np.ndarray or a.dtype != _FLOAT or a.shape != shape:
+            return False
+    return True
+
+
 def _segments(p0, p1, v0, v1) -> tuple[np.ndarray, ...]:
     """p0, p1, v0, v1 as C-contiguous float64 (N, L, 3) arrays, validated as _inputs
     validates them."""
     shape = getattr(p0, "shape", None)
-    if shape is not None and len(shape) == 3 and shape[2] == 3 and 0 not in shape \
-            and _contiguous((p0, p1, v0, v1), shape):
-        return p0, p1, v0, v1
+    if shape is not None and len(shape) == 3 and shape[2] == 3 and 0 not in shape:
+        arrays = (p0, p1, v0, v1)
+        if _contiguous(arrays, shape):
+            return arrays
+        if _float_arrays(arrays, shape):  # e.g. views into a kinematics' point arrays
+            rows = np.array(arrays)  # (4, N, L, 3), C-contiguous
+            if not math.isfinite(np.vdot(rows, rows)):  # as _stacked checks them
+                _check_finite(_SEG, arrays)
+            return rows[0], rows[1], rows[2], rows[3]
     shape = getattr(p0, "shape", None) or np.shape(p0)
     if len(shape) != 3 or shape[2] != 3 or 0 in shape:
         raise ShieldConfigError(f"seg_p0 must have shape (N, L, 3), N, L >= 1, got {shape}")

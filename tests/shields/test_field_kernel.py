@@ -167,3 +167,25 @@ def test_twins_follow_array_equal_and_inputs_of_other_layouts_give_the_same_fiel
         np.testing.assert_array_equal(a.W0, b.W0)
         np.testing.assert_array_equal(a.W1, b.W1)
         np.testing.assert_array_equal(a.per_robot, b.per_robot)
+
+
+def test_strided_segment_arrays_give_the_same_fields_and_messages():
+    cfg = random_config(np.random.default_rng(14), n=3, n_seg=8, n_o=15, v_max=0.3)
+    p0, p1, v0, v1, _, _, hp, hv, ha = cfg
+    # as an env's kinematics gives them: views into larger point arrays
+    views = []
+    for a in (p0, p1, v0, v1):
+        wide = np.zeros((*a.shape[:2], 6))
+        wide[..., ::2] = a
+        views.append(wide[..., ::2])
+    assert not views[0].flags.c_contiguous
+    zero = np.zeros_like(hv)
+    variants = ((hv, ha, True), (zero, zero, True), (zero, zero, False))
+    for a, b in zip(evaluate_fields(p0, p1, v0, v1, hp, variants),
+                    evaluate_fields(*views, hp, variants), strict=True):
+        assert a.value == b.value and a.w == b.w
+        np.testing.assert_array_equal(a.W0, b.W0)
+        np.testing.assert_array_equal(a.W1, b.W1)
+    views[2][1, 3, 0] = np.inf
+    with pytest.raises(ShieldConfigError, match="seg_v0"):
+        evaluate_fields(*views, hp, variants)
