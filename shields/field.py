@@ -285,22 +285,28 @@ def evaluate_fields(
                                backend=backend) for v, a, g in variants]
     if not variants:
         return []
-    seg = _segments(seg_p0, seg_p1, seg_v0, seg_v1)
-    # the common case: every human array already as the kernel takes it (C-contiguous
-    # float64 (n_o, 3)); anything else goes through _humans' conversion and messages
-    shape = getattr(human_p, "shape", None)
-    fast = shape is not None and len(shape) == 2 and shape[1] == 3 and shape[0] > 0 \
-        and _contiguous((human_p,), shape)
-    if not fast:
-        return _fields_converted(seg, human_p, variants, prm)
-    vs, accs, flags = [], [], []
-    for v, a, g in variants:
-        if not _contiguous((v, a), shape):
+    seg, unchecked = _kernel_segments(seg_p0, seg_p1, seg_v0, seg_v1)
+    try:
+        # the common case: every human array already as the kernel takes it
+        # (C-contiguous float64 (n_o, 3)); anything else goes through _humans'
+        # conversion and messages
+        shape = getattr(human_p, "shape", None)
+        fast = shape is not None and len(shape) == 2 and shape[1] == 3 and shape[0] > 0 \
+            and _contiguous((human_p,), shape)
+        if not fast:
             return _fields_converted(seg, human_p, variants, prm)
-        vs.append(v)
-        accs.append(a)
-        flags.append(g)
-    gated = tuple(map(bool, flags))
+        vs, accs, flags = [], [], []
+        for v, a, g in variants:
+            if not _contiguous((v, a), shape):
+                return _fields_converted(seg, human_p, variants, prm)
+            vs.append(v)
+            accs.append(a)
+            flags.append(g)
+        gated = tuple(map(bool, flags))
+    except Exception:
+        if unchecked:  # the segments' message first, as _segments raises it
+            _check_finite(_SEG, seg)
+        raise
     if len(vs) == 1:
         return _compiled(seg, human_p, vs[0][None], accs[0][None], prm, _GATED[gated[0]],
                          _ONE_TWIN)
@@ -351,6 +357,20 @@ def _float_arrays(arrays: tuple, shape: tuple[int, ...]) -> bool:
         if type(a) is not np.ndarray or a.dtype != _FLOAT or a.shape != shape:
             return False
     return True
+
+
+def _kernel_segments(p0, p1, v0, v1) -> tuple[tuple[np.ndarray, ...], bool]:
+    """(the segment arrays as field_kernel takes them, whether their finiteness is
+    unchecked): float64 (N, L, 3) arrays in another layout as they are (the kernel's
+    check finds a NaN or inf; a caller that raises another error before the kernel runs
+    first checks them, as _segments would have raised first), anything else as
+    _segments gives it."""
+    shape = getattr(p0, "shape", None)
+    if shape is not None and len(shape) == 3 and shape[2] == 3 and 0 not in shape:
+        arrays = (p0, p1, v0, v1)
+        if _float_arrays(arrays, shape):
+            return arrays, not _contiguous(arrays, shape)
+    return _segments(p0, p1, v0, v1), False
 
 
 def _segments(p0, p1, v0, v1) -> tuple[np.ndarray, ...]:

@@ -47,6 +47,17 @@ def _finite(a):
     return bad == 0
 
 
+@njit(**_OPTS)
+def _finite3(a):
+    """Whether every element of the (N, L, 3) array a, in any layout, is finite."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            for k in range(a.shape[2]):
+                if not math.isfinite(a[i, j, k]):
+                    return False
+    return True
+
+
 @njit(**_OPTS, inline="always")
 def _tanh(x: float) -> float:
     """tanh(x) = 1 - 2 / (exp(2 x) + 1): absolute error ~1e-16 (tanh(20) = 1 in double)."""
@@ -184,13 +195,19 @@ def _in(ndim: int) -> types.Array:
     return types.Array(types.float64, ndim, "C", readonly=True)
 
 
+def _any(ndim: int) -> types.Array:
+    return types.Array(types.float64, ndim, "A", readonly=True)
+
+
 def _out(ndim: int, dtype=types.float64) -> types.Array:
     return types.Array(dtype, ndim, "C")
 
 
-#: C-contiguous float64 inputs, writable or not (one compiled version).
+#: float64 inputs, writable or not (one compiled version): the segments' in any layout
+#: (an env's kinematics gives views; they are read once per segment), the rest
+#: C-contiguous.
 FIELD_KERNEL_SIGNATURE = types.int64(
-    _in(3), _in(3), _in(3), _in(3), _in(2), _in(3), _in(3),
+    _any(3), _any(3), _any(3), _any(3), _in(2), _in(3), _in(3),
     types.Array(types.int64, 1, "C", readonly=True), types.float64, types.float64,
     types.Array(types.boolean, 1, "C", readonly=True), _in(1), _in(1), types.float64,
     _in(1), _out(2), _out(2), _out(5), _out(2, types.int64))
@@ -205,8 +222,9 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
     segments' speed pieces, the pair geometry (s*, h, the chunks) and sinh, cosh at
     every node. Each variant's result is that of a call with it alone, bit for bit.
 
-    p0, p1, v0, v1 (N, L, 3): the segments' ends and their velocities; hp (n_o, 3): the
-    human points; hv, ha (V, n_o, 3): each variant's velocities and accelerations;
+    p0, p1, v0, v1 (N, L, 3): the segments' ends and their velocities (any layout); hp
+    (n_o, 3): the human points; hv, ha (V, n_o, 3): each variant's velocities and
+    accelerations;
     twin (V,): the first variant with the same velocities and accelerations (a variant
     whose twin runs the same pass on a segment reuses its node sums there: the gated and
     the ungated field of one human share every uncut segment); gated (V,) bool. Writes
@@ -221,7 +239,7 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
     """
     n_r, n_l, n_o, n_n = p0.shape[0], p0.shape[1], hp.shape[0], x.shape[0]
     n_v = hv.shape[0]
-    if not (_finite(p0) and _finite(p1) and _finite(v0) and _finite(v1) and _finite(hp)
+    if not (_finite3(p0) and _finite3(p1) and _finite3(v0) and _finite3(v1) and _finite(hp)
             and _finite(hv) and _finite(ha)):
         return -1
     eps2 = D_EPS * D_EPS
