@@ -189,3 +189,6 @@ def test_strided_segment_arrays_give_the_same_fields_and_messages():
     views[2][1, 3, 0] = np.inf
     with pytest.raises(ShieldConfigError, match="seg_v0"):
         evaluate_fields(*views, hp, variants)
+    # the segments' message first, before a human array's, as for any other layout
+    with pytest.raises(ShieldConfigError, match="seg_v0"):
+        evaluate_fields(*views, hp, ((hv[:3], ha, True),))
