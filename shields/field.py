@@ -436,8 +436,9 @@ def _compiled(seg: tuple[np.ndarray, ...], hp: np.ndarray, hv: np.ndarray, ha: n
         _check_finite(_SEG, seg)
         for k in range(n_v):
             _check_finite(_HUM, (hp, hv[k], ha[k]))
-    per_robot.flags.writeable = w_per_robot.flags.writeable = False
-    weights.flags.writeable = False
+    per_robot.setflags(write=False)  # (cheaper than through .flags)
+    w_per_robot.setflags(write=False)
+    weights.setflags(write=False)
     sums, w_sums, n_nodes = per_robot.tolist(), w_per_robot.tolist(), counts[:, 0].tolist()
     out = []
     for k in range(n_v):  # FieldEvaluation's fields, without __init__'s per-field setattr

@@ -147,8 +147,8 @@ class CompiledTick:
             active = ()
         self._counts[decision.status] += 1
         mu2 = work.g[0].copy()
-        mu2.flags.writeable = False
-        du_out.flags.writeable = False
+        mu2.setflags(write=False)  # (cheaper than through .flags)
+        du_out.setflags(write=False)
         fs_t = work.fs[0].tolist()
         total_value, lower_value = float(total.value), float(lower.value)
         # ShieldReport's fields in their order, without __init__'s per-field setattr
