@@ -120,7 +120,6 @@ class CompiledTick:
         n_rows = m + n_kept
         builder = _arrays.CompiledQP(work, self._cost_matrix(n_x), work.qvec.copy(), Cb,
                                      barb, srcb, n_rows, n_bar,
-                                     barb[:n_bar, n_x + 4].tolist(),
                                      (so[_lay.S_C_LO], so[_lay.S_C_HI]))
         at_rest = so[_lay.S_MAX_QD] <= prm.stop.rest_speed
         approach, release_ok = _arrays.approach(so, io, prm)

@@ -91,25 +91,35 @@ _FIELD_ROWS = ("field", "robot_share", "lower_bound")
 class CompiledQP:
     """The ShieldQP of a compiled tick, built from its arrays when it is asked for.
 
-    ``flags`` (n_bar,): each barrier row's kind (1.0 kept, 2.0 blocked); the rows' names
-    are formed on first use (``names``), for a blocked row, an active one or the QP.
+    The barrier rows' kinds (``flags``: 1.0 kept, 2.0 blocked, 0.0 neither) are read
+    when some row is not kept (n_rows < m + n_bar), else on first use; their names
+    (``names``) on first use, for a blocked row, an active one or the QP.
     """
 
-    __slots__ = ("work", "P", "q", "Cb", "barb", "srcb", "n_rows", "n_bar", "flags",
+    __slots__ = ("work", "P", "q", "Cb", "barb", "srcb", "n_rows", "n_bar", "_flags",
                  "c_bounds", "blocked", "_names", "_qp")
 
     def __init__(self, work: TickWork, P: np.ndarray, q: np.ndarray, Cb: np.ndarray,
                  barb: np.ndarray, srcb: np.ndarray, n_rows: int, n_bar: int,
-                 flags: list[float], c_bounds: tuple[float, float]) -> None:
+                 c_bounds: tuple[float, float]) -> None:
         self.work, self.P, self.q, self.Cb, self.barb, self.srcb = work, P, q, Cb, barb, srcb
-        self.n_rows, self.n_bar, self.flags = n_rows, n_bar, flags
-        self.c_bounds = c_bounds
+        self.n_rows, self.n_bar, self.c_bounds = n_rows, n_bar, c_bounds
+        self._flags: list[float] | None = None
         self._names: list[str] | None = None
         self._qp: ShieldQP | None = None
         self.blocked: tuple[str, ...] = ()
-        if 2.0 in flags:
-            names = self.names
-            self.blocked = tuple(names[b] for b in range(n_bar) if flags[b] == 2.0)
+        if n_rows < work.m + n_bar:  # (every barrier row kept: none blocked)
+            flags = self.flags
+            if 2.0 in flags:
+                names = self.names
+                self.blocked = tuple(names[b] for b in range(n_bar) if flags[b] == 2.0)
+
+    @property
+    def flags(self) -> list[float]:
+        """Each barrier row's kind: 1.0 kept, 2.0 blocked, 0.0 neither."""
+        if self._flags is None:
+            self._flags = self.barb[: self.n_bar, self.work.n_x + 4].tolist()
+        return self._flags
 
     @property
     def names(self) -> list[str]:
