@@ -57,6 +57,7 @@ from shields.field_quadrature import D_EPS, M_D, _integrate, _pair_sums  # noqa:
 try:  # the compiled kernel (numba is a runtime dependency; numpy is the reference)
     from shields.field_kernel import field_kernel as _field_kernel
     from shields.field_kernel import rule_tables as _rule_tables
+    from shields.field_kernel import twins as _twins
 except ImportError:  # pragma: no cover - numba missing: the numpy reference
     _field_kernel = None
 BACKENDS = ("numba", "numpy")
@@ -284,7 +285,41 @@ def evaluate_fields(
                                backend=backend) for v, a, g in variants]
     if not variants:
         return []
-    seg = _segments(seg_p0, seg_p1, seg_v0, seg_v1)
+    seg, unchecked = _kernel_segments(seg_p0, seg_p1, seg_v0, seg_v1)
+    try:
+        # the common case: every human array already as the kernel takes it
+        # (C-contiguous float64 (n_o, 3)); anything else goes through _humans'
+        # conversion and messages
+        shape = getattr(human_p, "shape", None)
+        fast = shape is not None and len(shape) == 2 and shape[1] == 3 and shape[0] > 0 \
+            and _contiguous((human_p,), shape)
+        if not fast:
+            return _fields_converted(seg, human_p, variants, prm)
+        vs, accs, flags = [], [], []
+        for v, a, g in variants:
+            if not _contiguous((v, a), shape):
+                return _fields_converted(seg, human_p, variants, prm)
+            vs.append(v)
+            accs.append(a)
+            flags.append(g)
+        gated = tuple(map(bool, flags))
+    except Exception:
+        if unchecked:  # the segments' message first, as _segments raises it
+            _check_finite(_SEG, seg)
+        raise
+    if len(vs) == 1:
+        return _compiled(seg, human_p, vs[0][None], accs[0][None], prm, _GATED[gated[0]],
+                         _ONE_TWIN)
+    hv, ha = np.array((vs, accs))  # (V, n_o, 3) each, C-contiguous views of one copy
+    # twins: the first variant with the same velocities and accelerations (equal arrays;
+    # the same objects are equal arrays, or not finite, which the kernel refuses)
+    return _compiled(seg, human_p, hv, ha, prm, _gated_flags(gated), _twins(hv, ha))
+
+
+def _fields_converted(seg: tuple[np.ndarray, ...], human_p: object, variants: tuple,
+                      prm: FieldParams) -> list[FieldEvaluation]:
+    """evaluate_fields' compiled pass for human arrays that _humans must validate and
+    convert first."""
     rows = [_humans(human_p, v, a) for v, a, _ in variants]
     # twins: the first variant with the same velocities and accelerations (the same
     # objects, or equal arrays)
@@ -299,6 +334,13 @@ def evaluate_fields(
                      np.array(twin, dtype=np.int64))
 
 
+@lru_cache(maxsize=64)
+def _gated_flags(gated: tuple[bool, ...]) -> np.ndarray:
+    out = np.array(gated, dtype=np.bool_)
+    out.flags.writeable = False
+    return out
+
+
 def _contiguous(arrays: tuple, shape: tuple[int, ...]) -> bool:
     """Whether every array is a C-contiguous float64 ndarray of the shape (the kernel's
     inputs as they are)."""
@@ -309,13 +351,41 @@ def _contiguous(arrays: tuple, shape: tuple[int, ...]) -> bool:
     return True
 
 
+def _float_arrays(arrays: tuple, shape: tuple[int, ...]) -> bool:
+    """Whether every array is a float64 ndarray of the shape, in any layout."""
+    for a in arrays:
+        if type(a) is not np.ndarray or a.dtype != _FLOAT or a.shape != shape:
+            return False
+    return True
+
+
+def _kernel_segments(p0, p1, v0, v1) -> tuple[tuple[np.ndarray, ...], bool]:
+    """(the segment arrays as field_kernel takes them, whether their finiteness is
+    unchecked): float64 (N, L, 3) arrays in another layout as they are (the kernel's
+    check finds a NaN or inf; a caller that raises another error before the kernel runs
+    first checks them, as _segments would have raised first), anything else as
+    _segments gives it."""
+    shape = getattr(p0, "shape", None)
+    if shape is not None and len(shape) == 3 and shape[2] == 3 and 0 not in shape:
+        arrays = (p0, p1, v0, v1)
+        if _float_arrays(arrays, shape):
+            return arrays, not _contiguous(arrays, shape)
+    return _segments(p0, p1, v0, v1), False
+
+
 def _segments(p0, p1, v0, v1) -> tuple[np.ndarray, ...]:
     """p0, p1, v0, v1 as C-contiguous float64 (N, L, 3) arrays, validated as _inputs
     validates them."""
     shape = getattr(p0, "shape", None)
-    if shape is not None and len(shape) == 3 and shape[2] == 3 and 0 not in shape \
-            and _contiguous((p0, p1, v0, v1), shape):
-        return p0, p1, v0, v1
+    if shape is not None and len(shape) == 3 and shape[2] == 3 and 0 not in shape:
+        arrays = (p0, p1, v0, v1)
+        if _contiguous(arrays, shape):
+            return arrays
+        if _float_arrays(arrays, shape):  # e.g. views into a kinematics' point arrays
+            rows = np.array(arrays)  # (4, N, L, 3), C-contiguous
+            if not math.isfinite(np.vdot(rows, rows)):  # as _stacked checks them
+                _check_finite(_SEG, arrays)
+            return rows[0], rows[1], rows[2], rows[3]
     shape = getattr(p0, "shape", None) or np.shape(p0)
     if len(shape) != 3 or shape[2] != 3 or 0 in shape:
         raise ShieldConfigError(f"seg_p0 must have shape (N, L, 3), N, L >= 1, got {shape}")
@@ -366,8 +436,9 @@ def _compiled(seg: tuple[np.ndarray, ...], hp: np.ndarray, hv: np.ndarray, ha: n
         _check_finite(_SEG, seg)
         for k in range(n_v):
             _check_finite(_HUM, (hp, hv[k], ha[k]))
-    per_robot.flags.writeable = w_per_robot.flags.writeable = False
-    weights.flags.writeable = False
+    per_robot.setflags(write=False)  # (cheaper than through .flags)
+    w_per_robot.setflags(write=False)
+    weights.setflags(write=False)
     sums, w_sums, n_nodes = per_robot.tolist(), w_per_robot.tolist(), counts[:, 0].tolist()
     out = []
     for k in range(n_v):  # FieldEvaluation's fields, without __init__'s per-field setattr

@@ -68,6 +68,7 @@ class TickWork:
         self.no_radius = np.zeros(0)
         self.no_bones = np.zeros((0, 2), dtype=np.int64)
         self.out = np.empty(3)
+        self.name_tables = _name_tables(n, n_j, exact)  # the hard rows' names, per side
         self._names: dict[tuple[int, int, int], str] = {}
 
     def __reduce__(self) -> tuple:
@@ -88,22 +89,55 @@ _FIELD_ROWS = ("field", "robot_share", "lower_bound")
 
 
 class CompiledQP:
-    """The ShieldQP of a compiled tick, built from its arrays when it is asked for."""
+    """The ShieldQP of a compiled tick, built from its arrays when it is asked for.
+
+    The barrier rows' kinds (``flags``: 1.0 kept, 2.0 blocked, 0.0 neither) are read
+    when some row is not kept (n_rows < m + n_bar), else on first use; their names
+    (``names``) on first use, for a blocked row, an active one or the QP.
+    """
+
+    __slots__ = ("work", "P", "q", "Cb", "barb", "srcb", "n_rows", "n_bar", "_flags",
+                 "c_bounds", "blocked", "_names", "_qp")
 
     def __init__(self, work: TickWork, P: np.ndarray, q: np.ndarray, Cb: np.ndarray,
                  barb: np.ndarray, srcb: np.ndarray, n_rows: int, n_bar: int,
-                 names: list[str], flags: list[float], blocked: tuple[str, ...],
                  c_bounds: tuple[float, float]) -> None:
         self.work, self.P, self.q, self.Cb, self.barb, self.srcb = work, P, q, Cb, barb, srcb
-        self.n_rows, self.n_bar, self.names, self.flags = n_rows, n_bar, names, flags
-        self.blocked, self.c_bounds = blocked, c_bounds
+        self.n_rows, self.n_bar, self.c_bounds = n_rows, n_bar, c_bounds
+        self._flags: list[float] | None = None
+        self._names: list[str] | None = None
         self._qp: ShieldQP | None = None
+        self.blocked: tuple[str, ...] = ()
+        if n_rows < work.m + n_bar:  # (every barrier row kept: none blocked)
+            flags = self.flags
+            if 2.0 in flags:
+                names = self.names
+                self.blocked = tuple(names[b] for b in range(n_bar) if flags[b] == 2.0)
 
-    def compact(self) -> tuple[np.ndarray, ...]:
-        """(P, q, C, lower, upper) for DaqpSolve.solve_compact."""
+    @property
+    def flags(self) -> list[float]:
+        """Each barrier row's kind: 1.0 kept, 2.0 blocked, 0.0 neither."""
+        if self._flags is None:
+            self._flags = self.barb[: self.n_bar, self.work.n_x + 4].tolist()
+        return self._flags
+
+    @property
+    def names(self) -> list[str]:
+        """The barrier rows' names (TickWork.barrier_names)."""
+        if self._names is None:
+            self._names = self.work.barrier_names(
+                self.srcb[2 * self.work.m:].reshape(-1, 3), self.n_bar)
+        return self._names
+
+    def compact(self, copy: bool = True) -> tuple[np.ndarray, ...]:
+        """(P, q, C, lower, upper) for DaqpSolve.solve_compact; ``copy=False`` gives
+        lower and upper as views into the kernel's rows (solve_compact reads them into
+        arrays of its own)."""
         n_x, rows = self.work.n_x, self.Cb[: self.n_rows]
-        return (self.P, self.q, np.ascontiguousarray(rows[:, :n_x]), rows[:, n_x].copy(),
-                rows[:, n_x + 1].copy())
+        lower, upper = rows[:, n_x], rows[:, n_x + 1]
+        if copy:
+            lower, upper = lower.copy(), upper.copy()
+        return self.P, self.q, np.ascontiguousarray(rows[:, :n_x]), lower, upper
 
     def residual(self, x: object) -> float:
         """shields.qp.residual of x (inf when it is not a finite vector of the QP's size)."""
@@ -123,15 +157,21 @@ class CompiledQP:
 
     def active_names(self, flags: np.ndarray) -> tuple[str, ...]:
         """active_rows from apply_point's flags: the upper sides, then the lower sides."""
-        up = np.flatnonzero(flags & 1).tolist()
-        lo = np.flatnonzero(flags & 2).tolist()
-        if not up and not lo:
+        rows = flags.nonzero()[0].tolist()
+        if not rows:
             return ()
-        lo_names, up_names = self._row_names()
-        m = self.work.m
-        kept = [self.names[b] for b in range(self.n_bar) if self.flags[b] == 1.0]
-        return tuple(up_names[k] if k < m else kept[k - m] for k in up) + tuple(
-            lo_names[k] if k < m else kept[k - m] for k in lo)
+        work, m, src = self.work, self.work.m, self.srcb
+        lo_table, hi_table = work.name_tables
+        kept = [] if rows[-1] < m else [
+            self.names[b] for b in range(self.n_bar) if self.flags[b] == 1.0]
+        up, lo = [], []
+        for k in rows:
+            side = flags.item(k)
+            if side & 1:
+                up.append(hi_table[src.item(m + k), k] if k < m else kept[k - m])
+            if side & 2:
+                lo.append(lo_table[src.item(k), k] if k < m else kept[k - m])
+        return (*up, *lo)
 
     def __call__(self) -> ShieldQP:
         if self._qp is None:
