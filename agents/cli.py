@@ -212,6 +212,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             algo=args.algo, shield=args.shield == "on", timesteps=args.timesteps,
             seed=args.seed, n_envs=args.n_envs, out_dir=out, progress_bar=not args.no_progress,
             residual=None if args.no_residual else "paper",
+            env_kwargs=None if args.fidelity is None else {"fidelity": args.fidelity},
         )
     except ValueError as exc:  # the library's one-line checks of its arguments
         raise InputError(str(exc)) from None
@@ -347,6 +348,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the CBF shield in every training env (default: on)")
     tra.add_argument("--n-envs", type=positive_int, default=1, metavar="K",
                      help="parallel envs (SubprocVecEnv when > 1) (default: 1)")
+    tra.add_argument("--fidelity", choices=("paper", "ideal"), default=None,
+                     help="the envs' physics (README, Performance): paper (1 kHz computed "
+                          "torque) or ideal (ideal actuators, ~2.3x faster behind the shield) "
+                          "(default: paper with sb3, ideal with rllib)")
     tra.add_argument("--no-residual", action="store_true",
                      help="the agent's action is the env action (default: it is added to the "
                           "paper's controller's, so training starts from the baseline)")

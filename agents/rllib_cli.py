@@ -84,6 +84,7 @@ def cmd_train_rllib(args: argparse.Namespace) -> int:
         num_env_runners=args.num_env_runners or DEFAULT_ENV_RUNNERS,
         envs_per_runner=args.envs_per_runner, seed=args.seed, address=args.address,
         progress=None if args.no_progress else _print_row,
+        env_kwargs=None if args.fidelity is None else {"fidelity": args.fidelity},
     )
     t = result.tally
     print(f"RLlib PPO shield={args.shield} human={args.human} policies "

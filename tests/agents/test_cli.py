@@ -294,6 +294,7 @@ def _bad_input_cases(tmp: Path) -> dict[str, list[str]]:
         "unknown algorithm": ["train", "--algo", "dqn", "--timesteps", "10", "--out", out],
         "zero timesteps": ["train", "--timesteps", "0", "--out", out],
         "too many envs": ["train", "--timesteps", "10", "--n-envs", "999", "--out", out],
+        "unknown fidelity": ["train", "--fidelity", "exact", "--timesteps", "10", "--out", out],
         "zero human steps": ["train-human", "--steps", "0", "--out", out],
         "unknown shield": ["compare", "--shield", "cbf,iso", "--out", out],
         "reproduce without cbf": ["reproduce", "--shield", "ssm,none", "--out", out],
@@ -305,7 +306,7 @@ def _bad_input_cases(tmp: Path) -> dict[str, list[str]]:
     ["unknown policy", "missing model", "zero episodes", "negative duration",
      "unwritable out", "missing out", "no command", "unloadable model",
      "missing human model", "unknown algorithm", "zero timesteps", "too many envs",
-     "zero human steps", "unknown shield", "reproduce without cbf"],
+     "unknown fidelity", "zero human steps", "unknown shield", "reproduce without cbf"],
 )
 def test_bad_input_is_one_line_and_exit_2(case, tmp_path):
     if case == "unloadable model":
@@ -328,6 +329,22 @@ def test_a_failed_command_keeps_an_out_dir_that_existed(tmp_path):
     code, _, _ = run_cli(["compare", "--policy", str(tmp_path / "no.zip"),
                           "--out", str(nested)])
     assert code == EXIT_INPUT_ERROR and not (tmp_path / "a").exists()
+
+
+@pytest.mark.parametrize(("flag", "expected"), [([], {}), (["--fidelity", "ideal"],
+                                                            {"fidelity": "ideal"})])
+def test_train_passes_the_fidelity_to_the_envs(flag, expected, tmp_path, monkeypatch):
+    """--fidelity reaches train()'s env_kwargs (without it the env's default, paper)."""
+    pytest.importorskip("stable_baselines3")
+    import agents.train
+
+    def stub(**kwargs):  # stops the command where it would start training
+        raise ValueError(f"env_kwargs={kwargs['env_kwargs'] or {}}")
+
+    monkeypatch.setattr(agents.train, "train", stub)
+    code, _, stderr = run_cli(["train", "--timesteps", "10", *flag,
+                               "--out", str(tmp_path / "out")])
+    assert code == EXIT_INPUT_ERROR and f"env_kwargs={expected}" in stderr
 
 
 RL_COMMANDS = {
