@@ -335,6 +335,7 @@ class TransportCore:
         """Kinematics, CLIK terms, human and safety field of the current state."""
         q, qd = self.sim.joint_state()
         self.q, self.qd = q, qd
+        self.max_joint_speed = float(np.abs(qd).max())  # |qdot|_inf, for the stop tests
         kin = forward_kinematics(q, qd)
         self.kin: KinematicsResult = kin
         self.pose = analytic_pose(
@@ -359,7 +360,7 @@ class TransportCore:
             # the shield's frozen fields (gated, ungated) in one pass with the real one:
             # they share the geometry, each equals its own call bit for bit (behind a
             # tracker the shield reads another human and evaluates its own fields)
-            still = np.zeros_like(h.velocities)
+            still = np.zeros(h.velocities.shape)
             ev, *frozen_pair = evaluate_fields(
                 kin.seg_p0, kin.seg_p1, kin.seg_v0, kin.seg_v1, h.positions,
                 ((h.velocities, h.accelerations, True), (still, still, True),
@@ -408,7 +409,7 @@ class TransportCore:
         centroid = self._clik.sigma[:3]
         for k, (pick, drop, start, end) in enumerate(self._load_windows()):
             pos = start if self.c < pick else (centroid if self.c <= drop else end)
-            self.sim.set_load_pose(k, np.asarray(pos) + [0.0, 0.0, 0.0])
+            self.sim.set_load_pose(k, pos)  # read as floats: no alias is kept
 
     def _load_windows(self):
         """(pick time, drop time, start pos, end pos) of each carried load (kept per
@@ -504,7 +505,7 @@ class TransportCore:
         violation = self._is_violation(self.field_value)
         robot_caused = violation and self.frozen_rate < -(
             self.safety.robot_rate_rtol * self.safety.field_min)
-        stopped = bool(np.max(np.abs(self.qd)) <= STOPPED_SPEED)
+        stopped = self.max_joint_speed <= STOPPED_SPEED
         contact = bool(self.min_distance <= 0.0)
         stop = command is not None and command.protective_stop
         unavoidable = robot_caused and command is not None and command.unavoidable

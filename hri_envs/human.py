@@ -16,7 +16,22 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from hri_envs.errors import ConfigurationError
-from hri_envs.skeleton import BONES, N_POINTS, POINT_NAMES, HumanBody, HumanState, _Jet, _pose
+from hri_envs.skeleton import (
+    BONES,
+    N_POINTS,
+    POINT_NAMES,
+    HumanBody,
+    HumanState,
+    _Jet,
+    _kernel_body,
+    _pose,
+)
+
+try:  # the scripted walk compiled (numba is a runtime dependency)
+    from hri_envs.human_kernel import POWERS as _POWERS
+    from hri_envs.human_kernel import scripted_state as _state_kernel
+except ImportError:  # pragma: no cover - numba missing: plain floats and the pose kernel
+    _state_kernel = _POWERS = None
 
 __all__ = [
     "BONES",
@@ -190,6 +205,9 @@ class ScriptedHuman:
         self._scalar = (self._t.tolist(), self._xy.tolist(), self._delta.tolist(),
                         self._dur.tolist(), self._walked.tolist(), self._length.tolist(),
                         list(zip(start, width, delta, strict=True)))
+        self._kernel_tables = (*(np.ascontiguousarray(a, dtype=float) for a in (
+            self._t, self._xy, self._delta, self._dur, self._walked, self._length,
+            self._turn_start, self._turn_width, self._turn_delta)), float(self._heading0))
 
     @property
     def t_start(self) -> float:
@@ -219,11 +237,22 @@ class ScriptedHuman:
         )
 
     def state(self, t: float) -> HumanState:
-        """The skeleton at time t (s): states(t) computed in plain floats and posed by the
-        compiled kernel (hri_envs.skeleton); states is the reference."""
+        """The skeleton at time t (s), in one compiled call (hri_envs.human_kernel, the
+        very numbers of :meth:`_state_floats`); :meth:`states` is the reference."""
         t = float(t)
         if not math.isfinite(t):
             raise ConfigurationError(f"time must be finite, got {t}")
+        if _state_kernel is None:
+            return self._state_floats(t)
+        *out, heading = _state_kernel(t, *self._kernel_tables, *_kernel_body(self.body),
+                                      _POWERS)
+        for a in out:
+            a.flags.writeable = False
+        return HumanState(*out, float(heading))
+
+    def _state_floats(self, t: float) -> HumanState:
+        """state(t) computed in plain floats and posed by the compiled skeleton kernel
+        (hri_envs.skeleton)."""
         times, xys, deltas, durs, walked, lengths, turns = self._scalar
         k = min(max(bisect_right(times, t) - 1, 0), len(durs) - 1)
         T = durs[k]

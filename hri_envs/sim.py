@@ -16,8 +16,9 @@ what the simulated plant feels.
 
 Fidelity (``fidelity=``): ``"paper"`` (the default, and what ``hri reproduce`` runs)
 steps that loop at ``physics_hz``. ``"ideal"`` is the ideal-actuator mode for training:
-once per control period PyBullet computes the torque M qdd_ref + h (inverse dynamics),
-clipped to the limits exactly as above; the acceleration those torques give (qdd_ref, or
+once per control period the torque M qdd_ref + h, from PyBullet's M(q) and h(q, qd) of
+the period's start (the inverse dynamics, to rounding), is clipped to the limits exactly
+as above; the acceleration those torques give (qdd_ref, or
 M^-1 (tau - h) where a torque was clipped) is held over the period and integrated
 exactly (q += qd T + qdd T^2 / 2, qd += qdd T), and PyBullet still measures every
 distance.
@@ -39,6 +40,7 @@ import weakref
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import islice
 from importlib import resources
 from typing import Any
 
@@ -55,9 +57,10 @@ with quiet_native_output():  # PyBullet prints its build banner when imported
 
 try:  # compiled per-tick geometry (numba is a runtime dependency; numpy is the reference)
     from hri_envs.sim_kernels import capsule_poses as _capsule_poses
+    from hri_envs.sim_kernels import smallest as _smallest
     from hri_envs.sim_kernels import distance_bounds as _distance_bounds_kernel
 except ImportError:  # pragma: no cover - numba missing: the numpy reference
-    _capsule_poses = _distance_bounds_kernel = None
+    _capsule_poses = _distance_bounds_kernel = _smallest = None
 
 ROBOT_URDF = "mobile_smart_six.urdf"
 ARM_JOINT_NAMES = ("base_x", "base_y", "j1", "j2", "j3", "j4", "j5", "j6")
@@ -74,11 +77,11 @@ HIDDEN_POSITION = (0.0, 0.0, -50.0)
 # shortfall of a query below the bound's geometry measured over random contacts is
 # ~1e-3 m; tests/hri_envs/test_sim.py checks the pruned value against every query).
 DISTANCE_BOUND_SLACK = 0.05
+# The pruned distance query sorts only this many of the smallest bounds first (it
+# typically stops after ~6 queries); the rest are sorted if it ever gets that far.
+FIRST_BOUNDS = 16
 # "paper": computed torque at physics_hz; "ideal": ideal actuators (module docstring).
 FIDELITIES = ("paper", "ideal")
-# The pruned distance query sorts only this many of the smallest bounds first (it
-# typically stops after ~7 queries); the rest are sorted if it ever gets that far.
-FIRST_BOUNDS = 24
 
 
 def _by_bound(flat: np.ndarray):
@@ -87,8 +90,11 @@ def _by_bound(flat: np.ndarray):
         order = np.argsort(flat, kind="stable")
         yield from zip(order.tolist(), flat[order].tolist(), strict=True)
         return
-    first = np.argpartition(flat, FIRST_BOUNDS - 1)[:FIRST_BOUNDS]
-    first = first[np.argsort(flat[first], kind="stable")]
+    if _smallest is not None:
+        first = _smallest(flat, FIRST_BOUNDS)[0]
+    else:
+        first = np.argpartition(flat, FIRST_BOUNDS - 1)[:FIRST_BOUNDS]
+        first = first[np.argsort(flat[first], kind="stable")]
     yield from zip(first.tolist(), flat[first].tolist(), strict=True)
     rest = np.ones(flat.size, dtype=bool)
     rest[first] = False
@@ -237,6 +243,7 @@ class BulletWorld:
         self._bone_axes: tuple[np.ndarray, np.ndarray] | None = None  # (centres, z axes)
         self._bone_pending = [False] * len(self.human_bones)  # poses not yet sent
         self._hulls = _link_capsules(self._urdf_path(), self._link_index)
+        self._pairs: dict[tuple[int, ...], list[tuple[int, int, int, int]]] = {}
         self.loads = [self._add_load() for _ in range(cfg["n_loads"])]
         for xy in cfg["stations"].values():
             self._add_station_marker(xy)
@@ -369,7 +376,7 @@ class BulletWorld:
                                  for b, qi in zip(self.robots, self._state[0].tolist())])
         if "h" not in dyn:
             q, qd = self._state
-            dyn["h"] = self._inverse_dynamics(q, qd, np.zeros_like(qd))
+            dyn["h"] = self._inverse_dynamics(q, qd, np.zeros(qd.shape))
         return dyn["M"].copy(), dyn["h"].copy()
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
@@ -465,12 +472,14 @@ class BulletWorld:
         if self._state is None:
             self._state = self._read_state()
         q, qd = self._state  # read only: the new state replaces them
-        tau = self._inverse_dynamics(q, qd, qdd_ref)  # the paper loop's first torque
+        # the paper loop's first torque, M qdd_ref + h, from the state's M(q), h(q, qd)
+        # (the env asks for them every tick anyway: the shield's state, the SSM metric)
+        mass, h = self.current_dynamics()
+        tau = np.matmul(mass, qdd_ref[..., None])[..., 0] + h
         clipped = np.minimum(np.maximum(tau, -self.tau_max), self.tau_max)
         hit = clipped != tau
         qdd = qdd_ref
         if hit.any():  # the acceleration the clipped torques give: M qdd = tau - h
-            mass, h = self.current_dynamics()  # M(q), h(q, qd) of this state
             qdd = np.linalg.solve(mass, (clipped - h)[..., None])[..., 0]
         period = n_steps * self.dt
         q_new = q + qd * period + (0.5 * period * period) * qdd
@@ -548,15 +557,16 @@ class BulletWorld:
         (N, 10, 3, 3) (LINK_NAMES order, as hri_envs.kinematics gives them) the same
         value costs a few (bone, link) queries instead of every (bone, robot) one: a
         pair's distance is at least that between the capsule's axis and the axis of a
-        capsule holding the link's collision primitive (or its bounding sphere), less
-        both radii and DISTANCE_BOUND_SLACK, so the pairs are queried in the order of
-        that bound until the bound passes the best distance found (a link query returns
-        the very number of the whole-body query).
+        capsule holding the link's collision primitive (or its bounding sphere), or the
+        gap along an axis of the box holding the primitive, less the bone's radius and
+        DISTANCE_BOUND_SLACK, so the pairs are queried in the order of that bound until
+        the bound passes the best distance found (a link query returns the very number
+        of the whole-body query).
         """
-        bodies = self.robots if robots is None else [self.robots[i] for i in robots]
-        closest, cid = pybullet.getClosestPoints, self._cid
         if link_pos is None or link_rot is None or self._bone_axes is None \
                 or not self.human_bones:
+            bodies = self.robots if robots is None else [self.robots[i] for i in robots]
+            closest, cid = pybullet.getClosestPoints, self._cid
             self.sync_human()
             best = np.inf
             for bone in self.human_bones:
@@ -565,41 +575,60 @@ class BulletWorld:
                     if pts:
                         best = min(best, min(pt[8] for pt in pts))
             return float(best)
-        rows = list(range(self.n_robots)) if robots is None else list(robots)
+        rows = tuple(range(self.n_robots)) if robots is None else tuple(robots)
         link_pos, link_rot = np.asarray(link_pos, dtype=float), np.asarray(link_rot, dtype=float)
         if robots is not None:
-            link_pos, link_rot = link_pos[rows], link_rot[rows]
-        bound = self._distance_bounds(link_pos, link_rot)
-        n_k = len(self._hulls[0])
-        n_pairs = len(rows) * n_k
-        best = np.inf
-        for k, lb in _by_bound(bound.ravel()):
-            if lb >= best or lb > MAX_DISTANCE_QUERY:
-                break
-            bone, rest = divmod(k, n_pairs)
-            robot, link = divmod(rest, n_k)
-            self._place_bone(bone)
-            pts = closest(self.human_bones[bone], self.robots[rows[robot]], MAX_DISTANCE_QUERY,
-                          linkIndexB=int(self._hulls[0][link]), physicsClientId=cid)
-            if pts:
-                best = min(best, min(pt[8] for pt in pts))
+            link_pos, link_rot = link_pos[list(rows)], link_rot[list(rows)]
+        flat = self._distance_bounds(link_pos, link_rot).ravel()
+        pairs = self._pairs.get(rows)
+        if pairs is None:  # (bone, its body, robot body, link) of each flat bound index
+            links = self._hulls[0].tolist()
+            pairs = self._pairs[rows] = [
+                (bone, self.human_bones[bone], self.robots[r], link)
+                for bone in range(len(self.human_bones)) for r in rows for link in links]
+        if _smallest is not None and flat.size > FIRST_BOUNDS:
+            idx, val = _smallest(flat, FIRST_BOUNDS)
+            best, done = self._closest_in_order(zip(idx.tolist(), val.tolist()), pairs, np.inf)
+            if not done:  # the smallest bounds were all below the best: the rest, in order
+                best, _ = self._closest_in_order(
+                    islice(_by_bound(flat), FIRST_BOUNDS, None), pairs, best)
+        else:
+            best, _ = self._closest_in_order(_by_bound(flat), pairs, np.inf)
         return float(best)
+
+    def _closest_in_order(self, ordered, pairs, best: float) -> tuple[float, bool]:
+        """Query the (bone, link) pairs of ``ordered`` ((flat index, bound) in
+        nondecreasing bound) until a bound reaches the best distance: (best, whether a
+        bound did)."""
+        pending, closest, cid = self._bone_pending, pybullet.getClosestPoints, self._cid
+        for k, lb in ordered:
+            if lb >= best or lb > MAX_DISTANCE_QUERY:
+                return best, True
+            bone, body, robot, link = pairs[k]
+            if pending[bone]:
+                self._place_bone(bone)
+            for pt in closest(body, robot, MAX_DISTANCE_QUERY, linkIndexB=link,
+                              physicsClientId=cid):
+                if pt[8] < best:
+                    best = pt[8]
+        return best, False
 
     def _distance_bounds(self, link_pos: np.ndarray, link_rot: np.ndarray,
                          slack: float = DISTANCE_BOUND_SLACK) -> np.ndarray:
         """Lower bounds (bones, robots, links) on the (bone, link) surface distances."""
-        _, frame, centre, axis, half, radius = self._hulls
+        _, frame, centre, axis, half, radius, box_axes, box_half = self._hulls
         mid, bone_axis = self._bone_axes
         if _distance_bounds_kernel is not None:
             return _distance_bounds_kernel(
                 np.ascontiguousarray(link_pos), np.ascontiguousarray(link_rot), frame, centre,
-                axis, half, radius, mid, bone_axis, self._bone_half, self._bone_radius, slack)
+                axis, half, radius, box_axes, box_half, mid, bone_axis, self._bone_half,
+                self._bone_radius, slack)
         return self._distance_bounds_numpy(link_pos, link_rot, slack)
 
     def _distance_bounds_numpy(self, link_pos: np.ndarray, link_rot: np.ndarray,
                                slack: float = DISTANCE_BOUND_SLACK) -> np.ndarray:
         """The reference form of _distance_bounds (segment distances as arrays)."""
-        _, frame, centre, axis, half, radius = self._hulls
+        _, frame, centre, axis, half, radius, box_axes, box_half = self._hulls
         rot = link_rot[:, frame]
         w = np.einsum("nkab,kb->nka", rot, axis) * half[:, None]
         p2 = (link_pos[:, frame] + np.einsum("nkab,kb->nka", rot, centre) - w)[None]
@@ -632,6 +661,14 @@ class BulletWorld:
         along = np.clip(dot(rel, d1) / np.maximum(a, eps), 0.0, 1.0)
         to_centre = np.linalg.norm(rel - along[..., None] * d1, axis=-1)
         bound = np.maximum(gap - radius, to_centre - np.hypot(half, radius))
+        # the box holding the primitive, along its own axes (projections onto a unit
+        # axis shorten every distance): exact beside a face, where the capsule is loose
+        world_axes = np.einsum("nkab,kbc->nkac", rot, box_axes)  # columns: the box axes
+        ends = np.stack([p1, p1 + d1], axis=-2) - (p2 + 0.5 * d2)[..., None, :]
+        along = np.einsum("bnkea,nkac->bnkec", ends, world_axes)  # (B, N, K, 2, 3)
+        lo, hi = along.min(axis=-2), along.max(axis=-2)
+        box_gap = np.maximum(lo - box_half, -box_half - hi).max(axis=-1)
+        bound = np.maximum(bound, box_gap)
         return bound - (self._bone_radius[:, None, None] + slack)
 
     # ------------------------------------------------------------------ rendering
@@ -708,17 +745,19 @@ class BulletWorld:
             raise ConfigurationError(
                 f"{name} must have shape ({self.n_robots}, 8), got {arr.shape}"
             )
-        if not np.all(np.isfinite(arr)):
+        if not np.isfinite(arr).all():
             raise ConfigurationError(f"{name} contains NaN or inf")
         return arr
 
 
 def _link_capsules(urdf, link_index: dict[str, int]) -> tuple[np.ndarray, ...]:
-    """Capsules holding the robot's collision primitives, from the URDF: PyBullet link
+    """Bounding shapes of the robot's collision primitives, from the URDF: PyBullet link
     index, LINK_NAMES index of the link frame, then in that frame the axis centre (K, 3),
-    unit axis (K, 3), half-length (K,) and radius (K,). A cylinder is its own capsule's
-    core; a box's capsule runs along its longest edge."""
-    pb, frame, centre, axis, half, radius = [], [], [], [], [], []
+    unit axis (K, 3), half-length (K,) and radius (K,) of a capsule holding the
+    primitive (a cylinder is its own capsule's core; a box's capsule runs along its
+    longest edge), and the axes (K, 3, 3; columns) and half extents (K, 3) of the box
+    holding it (the box itself; a cylinder's bounding box), centred on the same centre."""
+    pb, frame, centre, axis, half, radius, box_axes, box_half = [], [], [], [], [], [], [], []
     for link in ET.fromstring(urdf.read_text()).iter("link"):
         for col in link.iter("collision"):
             origin = col.find("origin")
@@ -734,21 +773,27 @@ def _link_capsules(urdf, link_index: dict[str, int]) -> tuple[np.ndarray, ...]:
                 local_axis = np.eye(3)[k]
                 h = 0.5 * size[k]
                 r = 0.5 * float(np.linalg.norm(np.delete(size, k)))
+                extents = 0.5 * size
             elif cyl is not None:
                 local_axis = np.array([0.0, 0.0, 1.0])
                 h, r = 0.5 * float(cyl.get("length")), float(cyl.get("radius"))
+                extents = np.array([r, r, h])
             else:
                 raise ConfigurationError(f"unsupported collision geometry in link "
                                          f"{link.get('name')!r} of the robot URDF")
+            rot = _rpy_matrix(rpy)
             pb.append(link_index[link.get("name")])
             frame.append(LINK_NAMES.index(link.get("name")))
             centre.append(xyz)
-            axis.append(_rpy_matrix(rpy) @ local_axis)
+            axis.append(rot @ local_axis)
             half.append(h)
             radius.append(r)
+            box_axes.append(rot)
+            box_half.append(extents)
     return (np.array(pb, dtype=int), np.array(frame, dtype=int), np.array(centre, dtype=float),
             np.array(axis, dtype=float), np.array(half, dtype=float),
-            np.array(radius, dtype=float))
+            np.array(radius, dtype=float), np.array(box_axes, dtype=float),
+            np.array(box_half, dtype=float))
 
 
 def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:

@@ -40,6 +40,30 @@ def capsule_poses(points, bone_i, bone_j):
     return centres, quats, axes
 
 
+@njit(cache=True, nogil=True)
+def smallest(flat, k):
+    """Indices and values of the ``k`` smallest entries of ``flat`` (1-D, k <= its size)
+    in nondecreasing order of value, ties in index order (an insertion into k slots: the
+    pruned query needs the first few of a few hundred bounds)."""
+    idx = np.empty(k, dtype=np.int64)
+    val = np.empty(k)
+    n = 0
+    for i in range(flat.size):
+        v = flat[i]
+        if n == k and not v < val[k - 1]:
+            continue
+        j = n if n < k else k - 1
+        while j > 0 and v < val[j - 1]:
+            if j < k:
+                idx[j], val[j] = idx[j - 1], val[j - 1]
+            j -= 1
+        if j < k:
+            idx[j], val[j] = i, v
+        if n < k:
+            n += 1
+    return idx, val
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _clamp01(x):
     return min(max(x, 0.0), 1.0)
@@ -78,16 +102,19 @@ def segment_distance(p1x, p1y, p1z, d1x, d1y, d1z, p2x, p2y, p2z, d2x, d2y, d2z)
 
 
 @njit(cache=True, nogil=True)
-def distance_bounds(link_pos, link_rot, frame, centre, axis, half, radius, mid, bone_axis,
-                    bone_half, bone_radius, slack):
-    """Lower bounds (B, R, K) on the (bone, robot link) surface distances: the distance
-    between the capsule's axis and the axis of a capsule that holds the link's collision
-    primitive less its radius, or to the primitive's bounding sphere less its radius,
-    whichever is larger, less the bone's radius and the slack."""
+def distance_bounds(link_pos, link_rot, frame, centre, axis, half, radius, box_axes,
+                    box_half, mid, bone_axis, bone_half, bone_radius, slack):
+    """Lower bounds (B, R, K) on the (bone, robot link) surface distances: the largest of
+    the distance between the capsule's axis and the axis of a capsule that holds the
+    link's collision primitive less its radius, the distance to the primitive's bounding
+    sphere less its radius, and the gap along any of the axes of the box that holds it,
+    less the bone's radius and the slack."""
     n_b, n_r, n_k = mid.shape[0], link_pos.shape[0], frame.shape[0]
     out = np.empty((n_b, n_r, n_k))
     start = np.empty((n_r, n_k, 3))  # the link capsules' axes: start + (0..1) * span
     span = np.empty((n_r, n_k, 3))
+    centres = np.empty((n_r, n_k, 3))
+    axes = np.empty((n_r, n_k, 3, 3))  # [.., c, a]: component a of the box's axis c
     for r in range(n_r):
         for k in range(n_k):
             f = frame[k]
@@ -99,6 +126,11 @@ def distance_bounds(link_pos, link_rot, frame, centre, axis, half, radius, mid, 
                      + link_rot[r, f, c, 2] * axis[k, 2]) * half[k]
                 start[r, k, c] = o - w
                 span[r, k, c] = 2.0 * w
+                centres[r, k, c] = o
+                for a in range(3):
+                    axes[r, k, a, c] = (link_rot[r, f, c, 0] * box_axes[k, 0, a]
+                                        + link_rot[r, f, c, 1] * box_axes[k, 1, a]
+                                        + link_rot[r, f, c, 2] * box_axes[k, 2, a])
     for b in range(n_b):
         hb = bone_half[b]
         p1x, p1y, p1z = mid[b, 0] - hb * bone_axis[b, 0], mid[b, 1] - hb * bone_axis[b, 1], \
@@ -115,6 +147,16 @@ def distance_bounds(link_pos, link_rot, frame, centre, axis, half, radius, mid, 
                     p1x, p1y, p1z, d1x, d1y, d1z, start[r, k, 0] + 0.5 * span[r, k, 0],
                     start[r, k, 1] + 0.5 * span[r, k, 1], start[r, k, 2] + 0.5 * span[r, k, 2],
                     0.0, 0.0, 0.0)
-                out[b, r, k] = max(gap - radius[k], to_centre - math.hypot(half[k], radius[k])) \
-                    - (bone_radius[b] + slack)
+                bound = max(gap - radius[k], to_centre - math.hypot(half[k], radius[k]))
+                # the box's axes: exact beside a face, where the capsule is loose
+                ex = p1x - centres[r, k, 0]
+                ey = p1y - centres[r, k, 1]
+                ez = p1z - centres[r, k, 2]
+                for a in range(3):
+                    ux, uy, uz = axes[r, k, a, 0], axes[r, k, a, 1], axes[r, k, a, 2]
+                    t0 = ex * ux + ey * uy + ez * uz
+                    t1 = (ex + d1x) * ux + (ey + d1y) * uy + (ez + d1z) * uz
+                    e = box_half[k, a]
+                    bound = max(bound, min(t0, t1) - e, -e - max(t0, t1))
+                out[b, r, k] = bound - (bone_radius[b] + slack)
     return out

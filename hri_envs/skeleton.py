@@ -281,7 +281,7 @@ def _pose(
     leading axes (per-instant quantities carry a trailing axis of 1 to broadcast over limbs).
     One instant runs compiled unless ``backend="numpy"`` (the reference)."""
     if backend == "numba" and _pose_kernel is not None and np.shape(xy) == (2,) \
-            and np.ndim(heading.v) == 0:
+            and (isinstance(heading.v, float) or np.ndim(heading.v) == 0):
         prm, ly, z_off = _kernel_body(body)
         arrays = [np.asarray(a, dtype=float) for a in (xy, vel, acc, jerk)]
         psi = np.array([heading.v, heading.d, heading.dd], dtype=float)

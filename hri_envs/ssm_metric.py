@@ -73,7 +73,7 @@ def measure(core) -> SSMSample:
     distance = float(core.min_distance)
     margin = distance - sep.total if math.isfinite(distance) else math.inf
     violation = bool(distance < sep.total * (1.0 - SSM_VIOLATION_RTOL))
-    moving = bool(np.max(np.abs(core.qd)) > STOPPED_SPEED)
+    moving = core.max_joint_speed > STOPPED_SPEED
     return SSMSample(separation=sep, margin=margin, violation=violation,
                      moving_violation=violation and moving)
 

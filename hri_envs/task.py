@@ -228,8 +228,8 @@ class NominalTrajectory:
         """sigma_n(t), sigma_n'(t), sigma_n''(t), each (N p,)."""
         pos, vel, acc = self.centroid(t)
         sigma = self.sigma_start.copy()
-        d_sigma = np.zeros_like(sigma)
-        dd_sigma = np.zeros_like(sigma)
+        d_sigma = np.zeros(sigma.shape)
+        dd_sigma = np.zeros(sigma.shape)
         sigma[:3], d_sigma[:3], dd_sigma[:3] = pos, vel, acc
         return sigma, d_sigma, dd_sigma
 

@@ -30,9 +30,10 @@ from shields.ssm_params import SSMParams
 from shields.state import ShieldState
 
 try:  # compiled (numba is a runtime dependency; the numpy form is the reference)
+    from shields.ssm_kernel import fastest_point_speed as _speed_kernel
     from shields.ssm_kernel import plan_accel_interval as _interval_kernel
 except ImportError:  # pragma: no cover - numba missing
-    _interval_kernel = None
+    _interval_kernel = _speed_kernel = None
 
 __all__ = ["PlanSeparation", "Separation", "plan_separation", "protective_separation",
            "separation"]
@@ -85,10 +86,15 @@ def human_approach_speed(state: ShieldState, params: SSMParams,
     return float(np.linalg.norm(state.human_v.mean(axis=0)))
 
 
-def fastest_point_speed(seg_v0: np.ndarray, seg_v1: np.ndarray) -> float:
+def fastest_point_speed(seg_v0: np.ndarray, seg_v1: np.ndarray, *,
+                        backend: str = "numba") -> float:
     """Largest speed of a segment endpoint, (N, L, 3) each, m/s (the largest squared
-    speed's root: the same number as the largest norm, sqrt being monotone)."""
+    speed's root: the same number as the largest norm, sqrt being monotone).
+    ``backend="numba"`` runs shields.ssm_kernel's loop (the same number), "numpy" this."""
     v0, v1 = np.asarray(seg_v0), np.asarray(seg_v1)
+    if backend == "numba" and _speed_kernel is not None and v0.dtype == v1.dtype == np.float64 \
+            and v0.ndim == v1.ndim == 3 and v0.shape[-1] == v1.shape[-1] == 3:
+        return _speed_kernel(v0, v1)
     return math.sqrt(max(float((v0 * v0).sum(axis=-1).max(initial=0.0)),
                          float((v1 * v1).sum(axis=-1).max(initial=0.0))))
 

@@ -1,4 +1,5 @@
-"""The SSM filter's torque interval, compiled (numba); shields.ssm holds the reference."""
+"""The SSM filter's torque interval and the fastest point's speed, compiled (numba);
+shields.ssm holds the references."""
 
 from __future__ import annotations
 
@@ -39,3 +40,23 @@ def plan_accel_interval(mass, bias, clik_a, clik_b, tau_max, margin):
     if not any_moves:
         return -math.inf, math.inf
     return lo, hi
+
+
+@njit(cache=True, nogil=True)
+def _largest_square(v, best):
+    for i in range(v.shape[0]):
+        for k in range(v.shape[1]):
+            sq = v[i, k, 0] * v[i, k, 0] + v[i, k, 1] * v[i, k, 1] + v[i, k, 2] * v[i, k, 2]
+            if sq > best or sq != sq:  # NaN propagates, as numpy's max
+                best = sq
+    return best
+
+
+@njit(cache=True, nogil=True)
+def fastest_point_speed(seg_v0, seg_v1):
+    """shields.ssm.fastest_point_speed: the root of the largest squared endpoint speed
+    (each x^2 + y^2 + z^2 in numpy's order of a three-number sum: the same value)."""
+    best = _largest_square(seg_v0, 0.0)
+    if best == best:
+        best = _largest_square(seg_v1, best)
+    return math.sqrt(best)

@@ -58,6 +58,19 @@ def states(h: ScriptedHuman, ts: np.ndarray) -> dict[str, np.ndarray]:
 
 
 # ---------------------------------------------------------------- poses while walking
+def test_the_compiled_walk_is_the_float_path_to_the_last_bit(human: ScriptedHuman) -> None:
+    """state(t) runs the whole scripted walk in one kernel; _state_floats, the segment and
+    turn arithmetic in Python floats before the pose kernel, gives the very same numbers
+    (also for one waypoint, before the start and after the end)."""
+    for h in (human, ScriptedHuman([(2.0, 1.0, -1.0)])):
+        for t in [*sample_times(h, 400, seed=3), h.t_start - 5.0, h.t_end + 5.0]:
+            fast, ref = h.state(t), h._state_floats(float(t))
+            for name in FIELDS:
+                np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name))
+                assert not getattr(fast, name).flags.writeable if name != "heading" else \
+                    isinstance(fast.heading, float)
+
+
 
 
 def test_state_shapes_read_only_and_batched(human: ScriptedHuman) -> None:

@@ -426,7 +426,8 @@ def test_pruned_distance_equals_every_pair_query_exactly():
 # ---------------------------------------------------------------- fidelity
 def test_ideal_fidelity_integrates_the_clipped_computed_torque_exactly():
     """fidelity='ideal': one exact step of the acceleration M^-1 (clip(tau) - h), tau the
-    computed torque M qdd + h (inverse dynamics, as the paper loop's first step)."""
+    computed torque M qdd + h of the state's M and h (the paper loop's first step's
+    inverse dynamics, to rounding)."""
     world = new_world(fidelity="ideal")
     try:
         q0, qd0 = sinusoid_start()
@@ -437,8 +438,8 @@ def test_ideal_fidelity_integrates_the_clipped_computed_torque_exactly():
             q, qd = world.joint_state()
             mass, h = world.mass_matrix(q), world.bias(q, qd)
             report = world.run_inner_loop(qdd_ref, STEPS_PER_CONTROL)
-            tau = world.inverse_dynamics(q, qd, qdd_ref)
-            np.testing.assert_allclose(tau, np.einsum("nij,nj->ni", mass, qdd_ref) + h,
+            tau = np.matmul(mass, qdd_ref[..., None])[..., 0] + h
+            np.testing.assert_allclose(tau, world.inverse_dynamics(q, qd, qdd_ref),
                                        rtol=TAU_RTOL, atol=1e-9)
             clipped = np.clip(tau, -TAU_MAX, TAU_MAX)
             np.testing.assert_array_equal(report.torques, clipped)
@@ -544,7 +545,7 @@ def test_capsules_posed_lazily_match_an_eager_placement() -> None:
         core.close()
 
 
-@pytest.mark.parametrize("size", [5, 24, 25, 450])
+@pytest.mark.parametrize("size", [5, 16, 17, 450])
 def test_the_bounds_come_in_nondecreasing_order_each_once(size: int) -> None:
     """The pruned query's order (the smallest bounds sorted first, the rest later)."""
     from hri_envs.sim import _by_bound
@@ -557,3 +558,67 @@ def test_the_bounds_come_in_nondecreasing_order_each_once(size: int) -> None:
         assert [v for _, v in pairs] == sorted(x.tolist())
         assert sorted(k for k, _ in pairs) == list(range(size))
         assert all(x[k] == v for k, v in pairs)
+
+
+@pytest.mark.parametrize("size", [16, 17, 40, 450])
+def test_the_compiled_smallest_bounds_are_a_stable_sorts_first(size: int) -> None:
+    from hri_envs.sim_kernels import smallest
+
+    rng = np.random.default_rng(size)
+    for _ in range(50):
+        x = rng.normal(size=size)
+        x[rng.integers(size, size=4)] = x[1]  # ties keep their index order
+        for k in (1, 7, 16):
+            idx, val = smallest(x, k)
+            np.testing.assert_array_equal(idx, np.argsort(x, kind="stable")[:k])
+            np.testing.assert_array_equal(val, x[idx])
+
+
+def test_every_bound_is_below_its_pairs_true_distance():
+    """Each (bone, robot link) bound, the box axes' gaps included, is at most the distance
+    PyBullet reports for that pair; the box's gap is what makes it tight beside a face
+    (control: without the box term the bounds of the same pairs are lower)."""
+    from hri_envs.kinematics import forward_kinematics
+    from hri_envs.sim import DISTANCE_BOUND_SLACK, pybullet
+
+    core = TransportCore()
+    try:
+        core.reset(np.random.default_rng(0))
+        sim, points = core.sim, core.human_state.positions
+        rng = np.random.default_rng(5)
+        links = sim._hulls[0].tolist()
+        tighter = shortfall = 0
+        for _ in range(40):
+            q = core.q0 + rng.normal(0.0, 0.5, core.q0.shape)
+            q[rng.integers(N_ROBOTS), :2] = points[2, :2] + rng.normal(0.0, 0.7, 2)
+            sim.reset_robots(q, np.zeros_like(q))
+            sim.set_human_points(points + [rng.normal(0.0, 0.3), 0.0, 0.0])
+            sim.sync_human()
+            kin = forward_kinematics(q)
+            bound = sim._distance_bounds_numpy(kin.link_pos, kin.link_rot)
+            no_box = _bounds_without_the_box(sim, kin)
+            tighter += int((bound > no_box + 1e-9).sum())
+            for b, body in enumerate(sim.human_bones):
+                for r, robot in enumerate(sim.robots):
+                    for k, link in enumerate(links):
+                        pts = pybullet.getClosestPoints(body, robot, 20.0, linkIndexB=link,
+                                                        physicsClientId=sim._cid)
+                        d = min(pt[8] for pt in pts)
+                        assert bound[b, r, k] <= d
+                        shortfall = max(shortfall, bound[b, r, k] + DISTANCE_BOUND_SLACK - d)
+        assert tighter > 100
+        assert shortfall < 0.01  # the slack covers Bullet's margins several times over
+    finally:
+        core.close()
+
+
+def _bounds_without_the_box(sim, kin) -> np.ndarray:
+    """The bounds with boxes so large that their gaps never count."""
+    saved = sim._hulls
+    pb, frame, centre, axis, half, radius, box_axes, box_half = saved
+    try:
+        sim._hulls = (pb, frame, centre, axis, half, radius, box_axes,
+                      np.full_like(box_half, 1e9))
+        return sim._distance_bounds_numpy(kin.link_pos, kin.link_rot)
+    finally:
+        sim._hulls = saved

@@ -241,3 +241,20 @@ def test_the_compiled_plan_accel_interval_is_the_references(case: str) -> None:
         expect = {"no_plan": (-math.inf, math.inf), "overloaded": (math.inf, -math.inf)}
         if case in expect:   # the control: the two special branches are taken
             assert ref == expect[case]
+
+
+def test_the_compiled_fastest_point_speed_is_the_numpy_number() -> None:
+    """Bit for bit, on contiguous arrays and on strided views as the kinematics gives
+    them, at rest, with no robots, and with a NaN (which both propagate)."""
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        v = rng.normal(0.0, rng.uniform(0.01, 3.0), (3, 17, 3))
+        pairs = [(v[:, :8], v[:, 8:16]), (v[:, :8].copy(), v[:, 8:16].copy()),
+                 (np.zeros((3, 8, 3)), np.zeros((3, 8, 3))), (v[:0, :8], v[:0, 8:16])]
+        for v0, v1 in pairs:
+            assert fastest_point_speed(v0, v1) == fastest_point_speed(v0, v1, backend="numpy")
+    bad = v[:, :8].copy()
+    bad[1, 2, 0] = np.nan
+    assert math.isnan(fastest_point_speed(bad, v[:, 8:16]))
+    assert math.isnan(fastest_point_speed(v[:, 8:16], bad))
+    assert math.isnan(fastest_point_speed(bad, v[:, 8:16], backend="numpy"))
