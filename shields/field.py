@@ -296,8 +296,10 @@ def evaluate_fields(
         if not fast:
             return _fields_converted(seg, human_p, variants, prm)
         vs, accs, flags = [], [], []
-        for v, a, g in variants:
-            if not _contiguous((v, a), shape):
+        for v, a, g in variants:  # _contiguous((v, a), shape), inlined (once per variant)
+            if type(v) is not np.ndarray or type(a) is not np.ndarray or v.dtype != _FLOAT \
+                    or a.dtype != _FLOAT or v.shape != shape or a.shape != shape \
+                    or not v.flags.c_contiguous or not a.flags.c_contiguous:
                 return _fields_converted(seg, human_p, variants, prm)
             vs.append(v)
             accs.append(a)
@@ -368,8 +370,12 @@ def _kernel_segments(p0, p1, v0, v1) -> tuple[tuple[np.ndarray, ...], bool]:
     shape = getattr(p0, "shape", None)
     if shape is not None and len(shape) == 3 and shape[2] == 3 and 0 not in shape:
         arrays = (p0, p1, v0, v1)
-        if _float_arrays(arrays, shape):
-            return arrays, not _contiguous(arrays, shape)
+        contiguous = True  # _float_arrays and _contiguous in one pass
+        for a in arrays:
+            if type(a) is not np.ndarray or a.dtype != _FLOAT or a.shape != shape:
+                return _segments(p0, p1, v0, v1), False
+            contiguous = contiguous and a.flags.c_contiguous
+        return arrays, not contiguous
     return _segments(p0, p1, v0, v1), False
 
 

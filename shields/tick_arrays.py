@@ -91,28 +91,33 @@ _FIELD_ROWS = ("field", "robot_share", "lower_bound")
 class CompiledQP:
     """The ShieldQP of a compiled tick, built from its arrays when it is asked for.
 
-    The barrier rows' kinds (``flags``: 1.0 kept, 2.0 blocked, 0.0 neither) are read
-    when some row is not kept (n_rows < m + n_bar), else on first use; their names
-    (``names``) on first use, for a blocked row, an active one or the QP.
+    The barrier rows' kinds (``flags``: 1.0 kept, 2.0 blocked, 0.0 neither), their
+    names (``names``) and the blocked rows (``blocked``) are read on first use: a
+    stopped tick that needs no QP reads none of them.
     """
 
     __slots__ = ("work", "P", "q", "Cb", "barb", "srcb", "n_rows", "n_bar", "_flags",
-                 "c_bounds", "blocked", "_names", "_qp")
+                 "c_bounds", "_blocked", "_names", "_qp")
 
     def __init__(self, work: TickWork, P: np.ndarray, q: np.ndarray, Cb: np.ndarray,
                  barb: np.ndarray, srcb: np.ndarray, n_rows: int, n_bar: int,
                  c_bounds: tuple[float, float]) -> None:
         self.work, self.P, self.q, self.Cb, self.barb, self.srcb = work, P, q, Cb, barb, srcb
         self.n_rows, self.n_bar, self.c_bounds = n_rows, n_bar, c_bounds
-        self._flags: list[float] | None = None
-        self._names: list[str] | None = None
-        self._qp: ShieldQP | None = None
-        self.blocked: tuple[str, ...] = ()
-        if n_rows < work.m + n_bar:  # (every barrier row kept: none blocked)
-            flags = self.flags
-            if 2.0 in flags:
-                names = self.names
-                self.blocked = tuple(names[b] for b in range(n_bar) if flags[b] == 2.0)
+        self._flags = self._names = self._qp = self._blocked = None
+
+    @property
+    def blocked(self) -> tuple[str, ...]:
+        """The names of the blocked barrier rows (input-independent and violated)."""
+        if self._blocked is None:
+            blocked = ()
+            if self.n_rows < self.work.m + self.n_bar:  # (every row kept: none blocked)
+                flags = self.flags
+                if 2.0 in flags:
+                    names = self.names
+                    blocked = tuple(names[b] for b in range(self.n_bar) if flags[b] == 2.0)
+            self._blocked = blocked
+        return self._blocked
 
     @property
     def flags(self) -> list[float]:
@@ -162,8 +167,11 @@ class CompiledQP:
             return ()
         work, m, src = self.work, self.work.m, self.srcb
         lo_table, hi_table = work.name_tables
-        kept = [] if rows[-1] < m else [
-            self.names[b] for b in range(self.n_bar) if self.flags[b] == 1.0]
+        if rows[-1] < m:  # only hard rows: no barrier name needed
+            kept = ()
+        else:
+            names, kinds = self.names, self.flags  # (properties: read once, not per row)
+            kept = [names[b] for b in range(self.n_bar) if kinds[b] == 1.0]
         up, lo = [], []
         for k in rows:
             side = flags.item(k)
@@ -180,12 +188,12 @@ class CompiledQP:
             rows = HardRows(A=self.Cb[:m, :n_x].copy(), lower=self.Cb[:m, n_x + 2].copy(),
                             upper=self.Cb[:m, n_x + 3].copy(), lower_names=lo_names,
                             upper_names=up_names, c_bounds=self.c_bounds)
-            bar = self.barb
-            barriers = tuple(BarrierRow(self.names[b], bar[b, :n_x].copy(), float(bar[b, n_x]),
+            bar, names, flags = self.barb, self.names, self.flags
+            barriers = tuple(BarrierRow(names[b], bar[b, :n_x].copy(), float(bar[b, n_x]),
                                         float(bar[b, n_x + 1]), float(bar[b, n_x + 2]))
                              for b in range(self.n_bar))
-            kept = np.array([self.names[b] for b in range(self.n_bar)
-                             if self.flags[b] == 1.0], dtype=object)
+            kept = np.array([names[b] for b in range(self.n_bar) if flags[b] == 1.0],
+                            dtype=object)
             P, q, C, lower, upper = self.compact()
             self._qp = ShieldQP(P=P, q=q, C=C, lower=lower, upper=upper,
                                 lower_names=np.concatenate((lo_names, kept)),
