@@ -306,3 +306,23 @@ def test_compiled_tick_matches_the_reference_on_logged_env_ticks(scenario, polic
         assert a.report.status == tick.status and close(a.c_ddot, tick.c_ddot)
     assert fast.counts == ref.counts
     assert sum(fast.counts.values()) == len(ep.ticks) > 0
+
+
+def test_lazy_blocked_rows_equal_the_eager_ones_on_logged_env_ticks() -> None:
+    """CompiledQP.blocked is read on first use (a stopped tick that needs no QP never
+    reads it): read late, after later ticks reused the filter's scratch, it equals the
+    value computed at once from the tick's rows, and the QP's."""
+    ep = run_episode(SCENARIOS["charges_load_cell"](0, duration=12.0), "adversarial", 0,
+                     shielded=True, keep_ticks=True)
+    flt = SafetyFilter(backend="numba")
+    eager, builders = [], []
+    for tick in ep.ticks:
+        builder = flt.filter(tick.state, tick.c_ddot_policy, tick.delta_u_policy)._qp
+        work = builder.work
+        kinds = builder.barb[: builder.n_bar, work.n_x + 4]
+        names = work.barrier_names(builder.srcb[2 * work.m:].reshape(-1, 3), builder.n_bar)
+        eager.append(tuple(n for n, kind in zip(names, kinds, strict=True) if kind == 2.0))
+        builders.append(builder)
+    assert any(eager) and not all(eager)  # both kinds of tick were seen
+    for k, (builder, blocked) in enumerate(zip(builders, eager, strict=True)):
+        assert builder.blocked == blocked == builder().blocked, k
