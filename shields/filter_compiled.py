@@ -179,8 +179,8 @@ class CompiledTick:
 
         def attempt(solve: Any) -> Any:
             if type(solve) is DaqpSolve:
-                return work.x0.copy() if holds else solve.solve_compact(
-                    *builder.compact(copy=False))
+                return work.x0.copy() if holds else solve.solve_clipped(
+                    *builder.daqp_compact())
             return solve(builder())
 
         return self._retry(attempt, builder.residual)

@@ -187,14 +187,21 @@ class DaqpSolve:
                       upper: np.ndarray) -> np.ndarray | None:
         """daqp on ``lower <= C x <= upper`` (the compact form of a ShieldQP without
         equality rows), when the unconstrained minimiser does not meet every row."""
-        import daqp
-
         upper = np.minimum(upper, DAQP_INF)
         lower = np.maximum(lower, -DAQP_INF)
+        return self.solve_clipped(P, q, np.ascontiguousarray(C), lower, upper)
+
+    def solve_clipped(self, P: np.ndarray, q: np.ndarray, C: np.ndarray, lower: np.ndarray,
+                      upper: np.ndarray) -> np.ndarray | None:
+        """solve_compact on arrays it would pass to daqp as they are: C C-contiguous,
+        lower and upper writeable and within +-DAQP_INF (the compiled tick's
+        CompiledQP.daqp_compact gives them so in one pass)."""
+        import daqp
+
         sense = np.zeros(upper.shape, dtype=np.int32)
         # daqp takes writeable buffers only; P is shared read-only across ticks
-        x, _, exitflag, _ = daqp.solve(np.array(P), q, np.ascontiguousarray(C), upper, lower,
-                                      sense, primal_tol=self.primal_tol)
+        x, _, exitflag, _ = daqp.solve(np.array(P), q, C, upper, lower, sense,
+                                      primal_tol=self.primal_tol)
         return np.asarray(x, dtype=float) if exitflag == 1 else None
 
 

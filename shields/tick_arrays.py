@@ -15,7 +15,7 @@ from shields import tick_layout as _lay
 from shields.barriers import BarrierRow
 from shields.cbf import HardRows, _name_tables
 from shields.params import CBFParams
-from shields.qp import ShieldQP
+from shields.qp import DAQP_INF, ShieldQP
 from shields.state import ShieldState
 
 
@@ -143,6 +143,14 @@ class CompiledQP:
         if copy:
             lower, upper = lower.copy(), upper.copy()
         return self.P, self.q, np.ascontiguousarray(rows[:, :n_x]), lower, upper
+
+    def daqp_compact(self) -> tuple[np.ndarray, ...]:
+        """(P, q, C, lower, upper) for DaqpSolve.solve_clipped: the arrays solve_compact
+        makes of compact()'s, in one compiled pass."""
+        n_rows, n_x = self.n_rows, self.work.n_x
+        C, lower, upper = np.empty((n_rows, n_x)), np.empty(n_rows), np.empty(n_rows)
+        _tick.daqp_rows(self.Cb, n_rows, DAQP_INF, C, lower, upper)
+        return self.P, self.q, C, lower, upper
 
     def residual(self, x: object) -> float:
         """shields.qp.residual of x (inf when it is not a finite vector of the QP's size)."""

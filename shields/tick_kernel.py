@@ -336,6 +336,20 @@ def residual(Cb, n_rows, x):
 
 
 @njit(cache=True, nogil=True)
+def daqp_rows(Cb, n_rows, bound, C, lower, upper):
+    """The first n_rows rows of Cb as DaqpSolve.solve_compact hands them to daqp: C
+    (n_rows, n_x) contiguous, lower = np.maximum(lower, -bound), upper =
+    np.minimum(upper, bound) (a NaN kept, as numpy keeps it)."""
+    n_x = Cb.shape[1] - 4
+    for k in range(n_rows):
+        for c in range(n_x):
+            C[k, c] = Cb[k, c]
+        lo, up = Cb[k, n_x], Cb[k, n_x + 1]
+        lower[k] = -bound if lo < -bound else lo
+        upper[k] = bound if up > bound else up
+
+
+@njit(cache=True, nogil=True)
 def apply_point(x, basis, Cb, n_rows, barb, n_bar, tol, du_max, c_ddot_max, c_ddot,
                 delta_u, du_out, active, out):
     """The QP point as the command: c_ddot = clip(x[0]), delta_u = clip(B w) into du_out;

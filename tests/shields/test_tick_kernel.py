@@ -24,7 +24,9 @@ from shield_scenarios import SCENARIOS, run_episode
 from shields.cbf import null_space_basis
 from shields.filter import FieldSet, SafetyFilter
 from shields.params import CBFParams
+from shields.qp import DAQP_INF
 from shields.tick_basis import CONDITION_FLOOR, null_bases
+from shields.tick_kernel import daqp_rows
 
 TOL = 1e-9
 EXACT = ("status", "reason", "unavoidable", "onset", "active", "solver")
@@ -308,10 +310,11 @@ def test_compiled_tick_matches_the_reference_on_logged_env_ticks(scenario, polic
     assert sum(fast.counts.values()) == len(ep.ticks) > 0
 
 
-def test_lazy_blocked_rows_equal_the_eager_ones_on_logged_env_ticks() -> None:
+def test_lazy_blocked_rows_and_daqp_arrays_on_logged_env_ticks() -> None:
     """CompiledQP.blocked is read on first use (a stopped tick that needs no QP never
     reads it): read late, after later ticks reused the filter's scratch, it equals the
-    value computed at once from the tick's rows, and the QP's."""
+    value computed at once from the tick's rows, and the QP's. And daqp_compact gives
+    daqp, bit for bit, the arrays DaqpSolve.solve_compact makes of compact()'s."""
     ep = run_episode(SCENARIOS["charges_load_cell"](0, duration=12.0), "adversarial", 0,
                      shielded=True, keep_ticks=True)
     flt = SafetyFilter(backend="numba")
@@ -326,3 +329,22 @@ def test_lazy_blocked_rows_equal_the_eager_ones_on_logged_env_ticks() -> None:
     assert any(eager) and not all(eager)  # both kinds of tick were seen
     for k, (builder, blocked) in enumerate(zip(builders, eager, strict=True)):
         assert builder.blocked == blocked == builder().blocked, k
+        P, q, C, lower, upper = builder.compact()
+        expected = (P, q, np.ascontiguousarray(C), np.maximum(lower, -DAQP_INF),
+                    np.minimum(upper, DAQP_INF))
+        for a, b in zip(builder.daqp_compact(), expected, strict=True):
+            assert a.shape == b.shape and a.flags.c_contiguous and a.tobytes() == b.tobytes()
+
+
+def test_daqp_rows_clip_as_numpy_does() -> None:
+    """Infinite bounds clipped to +-DAQP_INF, NaN and signed zeros kept, as np.minimum
+    and np.maximum give them."""
+    Cb = np.zeros((6, 3 + 4))
+    Cb[:, :3] = np.arange(18.0).reshape(6, 3)
+    Cb[:, 3] = [-np.inf, np.nan, -0.0, -1e31, 2.0, -1e30]
+    Cb[:, 4] = [np.inf, np.nan, -0.0, 1e31, 3.0, 1e30]
+    C, lower, upper = np.empty((5, 3)), np.empty(5), np.empty(5)
+    daqp_rows(Cb, 5, DAQP_INF, C, lower, upper)
+    assert C.tobytes() == Cb[:5, :3].tobytes()
+    assert lower.tobytes() == np.maximum(Cb[:5, 3], -DAQP_INF).tobytes()
+    assert upper.tobytes() == np.minimum(Cb[:5, 4], DAQP_INF).tobytes()
