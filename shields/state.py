@@ -31,7 +31,7 @@ def _dict_init(cls: type) -> type:
     exec(f"def __init__(self, {params}):\n    self.__dict__.update({{{items}}})\n",
          namespace)
     init = namespace["__init__"]
-    init.__qualname__ = f"{cls.__qualname__}.__init__"
+    init.__qualname__, init.__module__ = f"{cls.__qualname__}.__init__", cls.__module__
     init.__annotations__ = dict(cls.__init__.__annotations__)
     cls.__init__ = init
     return cls
