@@ -28,6 +28,7 @@ import numpy as np
 from hri_envs.errors import ConfigurationError
 from hri_envs.robot import N_JOINTS
 from hri_envs.task import POSE_DIM, AnalyticPose, Reference
+from shields.dict_init import dict_init
 
 try:  # the compiled law (numba is a runtime dependency; numpy is the reference)
     from hri_envs.clik_kernel import clik_kernel as _clik_kernel
@@ -69,6 +70,7 @@ class ClikGains:
         return worst
 
 
+@dict_init  # built every control tick (shields.dict_init)
 @dataclass(frozen=True)
 class ClikTerms:
     """One evaluation of eq. 10.

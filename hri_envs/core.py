@@ -31,6 +31,7 @@ from hri_envs.robot import RobotDynamicsParams, RobotLimits
 from hri_envs.sim import BulletWorld, Capsule
 from hri_envs.skeleton import BONES, HumanState
 from hri_envs.task import NominalTrajectory, analytic_pose, scaled_reference, task_jacobian
+from shields.dict_init import dict_init
 from shields.field import evaluate_field, evaluate_fields
 from shields.robust import PerceptionBounds
 from shields.state import ControlCommand, ShieldState
@@ -117,6 +118,7 @@ class ActionScale:
     delta_u_max: tuple[float, ...] = (0.5, 0.5, 20.0, 20.0, 20.0, 35.0, 45.0, 45.0)
 
 
+@dict_init  # built every control tick (shields.dict_init)
 @dataclass(frozen=True)
 class TickRecord:
     """What one control tick did; the state fields are those at the END of the tick."""

@@ -18,7 +18,6 @@ from numba import njit
 
 from hri_envs.skeleton_kernel import pose_kernel
 
-
 #: The exponents 2 and 3, an argument of scripted_state (see the module docstring).
 POWERS = np.array([2.0, 3.0])
 POWERS.flags.writeable = False

@@ -44,6 +44,7 @@ from hri_envs.robot import (
     RobotGeometry,
     RobotLimits,
 )
+from shields.dict_init import dict_init
 
 try:  # the compiled kernel (numba is a runtime dependency; numpy is the reference)
     from hri_envs.kinematics_kernel import fk_kernel as _fk_kernel
@@ -57,6 +58,7 @@ _TCP = LINK_NAMES.index(TCP_LINK)
 _PLATFORM = LINK_NAMES.index("platform")
 
 
+@dict_init  # built every control tick (shields.dict_init)
 @dataclass(frozen=True)
 class KinematicsResult:
     """Kinematics of N robots (world frame, SI units); 6-vectors are [linear; angular].

@@ -40,8 +40,8 @@ import weakref
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
-from itertools import islice
 from importlib import resources
+from itertools import islice
 from typing import Any
 
 import numpy as np
@@ -57,8 +57,8 @@ with quiet_native_output():  # PyBullet prints its build banner when imported
 
 try:  # compiled per-tick geometry (numba is a runtime dependency; numpy is the reference)
     from hri_envs.sim_kernels import capsule_poses as _capsule_poses
-    from hri_envs.sim_kernels import smallest as _smallest
     from hri_envs.sim_kernels import distance_bounds as _distance_bounds_kernel
+    from hri_envs.sim_kernels import smallest as _smallest
 except ImportError:  # pragma: no cover - numba missing: the numpy reference
     _capsule_poses = _distance_bounds_kernel = _smallest = None
 

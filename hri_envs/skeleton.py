@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from hri_envs.errors import ConfigurationError
+from shields.dict_init import dict_init
 
 try:  # the compiled single-instant pose (numba is a runtime dependency)
     from hri_envs.skeleton_kernel import pose_kernel as _pose_kernel
@@ -146,6 +147,7 @@ class HumanBody:
         )
 
 
+@dict_init  # built every control tick (shields.dict_init)
 @dataclass(frozen=True)
 class HumanState:
     """The skeleton at one instant: world frame, SI units, read-only arrays.

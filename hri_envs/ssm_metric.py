@@ -20,10 +20,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from hri_envs.core import STOPPED_SPEED
 from shields.brake import brake_stop_time, protective_brake
+from shields.dict_init import dict_init
 from shields.ssm import Separation, fastest_point_speed, protective_separation, separation
 from shields.ssm_params import SSMParams
 
@@ -32,6 +31,7 @@ SSM_VIOLATION_RTOL = 1e-6
 DEFAULT_SSM_PARAMS = SSMParams()
 
 
+@dict_init  # built every control tick (shields.dict_init)
 @dataclass(frozen=True)
 class SSMSample:
     """One tick's SSM measure.

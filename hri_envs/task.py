@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hri_envs.errors import ConfigurationError
+from shields.dict_init import dict_init
 
 try:  # the compiled pose (numba is a runtime dependency; numpy is the reference)
     from hri_envs.clik_kernel import pose_kernel as _pose_kernel
@@ -83,6 +84,7 @@ def euler_rate_map_dot(phi: np.ndarray, phi_dot: np.ndarray) -> np.ndarray:
     )
 
 
+@dict_init  # built every control tick (shields.dict_init)
 @dataclass(frozen=True)
 class AnalyticPose:
     """End-effector poses in the task's minimal coordinates, per robot.
@@ -234,6 +236,7 @@ class NominalTrajectory:
         return sigma, d_sigma, dd_sigma
 
 
+@dict_init  # built every control tick (shields.dict_init)
 @dataclass(frozen=True)
 class Reference:
     """sigma_r and its first two derivatives (eq. 7), split in the c_ddot-affine form:

@@ -51,6 +51,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from shields.dict_init import dict_init
 from shields.errors import ShieldConfigError
 from shields.field_quadrature import D_EPS, M_D, _integrate, _pair_sums  # noqa: F401
 
@@ -99,6 +100,7 @@ def _params(m_h: float, f_min: float, nodes: int, chunk_width: float) -> FieldPa
         return FieldParams(m_h, f_min, nodes, chunk_width)
 
 
+@dict_init  # built every control tick (shields.dict_init)
 @dataclass(frozen=True)
 class FieldEvaluation:
     """F-bar, F-bar_i and the affine form of dF-bar/dt from one pass (eqs. 18-20, 25).

@@ -8,12 +8,14 @@ from typing import Any
 
 import numpy as np
 
+from shields.dict_init import dict_init
 from shields.qp import ShieldQP
 from shields.state import ControlCommand
 
 STATUSES: tuple[str, ...] = ("optimal", "stopped", "relaxed", "fallback")
 
 
+@dict_init  # built every control tick (shields.dict_init)
 @dataclass(frozen=True)
 class ShieldReport:
     """What the shield did on one control tick (``info["shield"]``).

@@ -26,6 +26,7 @@ import numpy as np
 
 from shields.brake import Brake, protective_brake
 from shields.clearance import Clearances, clearances
+from shields.dict_init import dict_init
 from shields.ssm_params import SSMParams
 from shields.state import ShieldState
 
@@ -43,6 +44,7 @@ REST_SPEED = 1e-3
 SSM_INFO_KEYS = ("separation", "ssm_margin", "c_dot_allowed")
 
 
+@dict_init  # built every control tick (shields.dict_init)
 @dataclass(frozen=True)
 class Separation:
     """The protective separation distance of one state and its terms (m, s, m/s).

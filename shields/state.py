@@ -10,34 +10,16 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import MISSING, dataclass, fields
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 
+from shields.dict_init import dict_init
 from shields.errors import ShieldConfigError
 
 
-def _dict_init(cls: type) -> type:
-    """Give a frozen dataclass an ``__init__`` of the same signature that stores the
-    fields with one ``__dict__`` update, not one ``object.__setattr__`` per field (a
-    ShieldState is built every control tick: 36 fields, ~6 us -> ~1 us). Only for
-    classes without ``__post_init__``, defaults factories or slots."""
-    fs = fields(cls)
-    params = ", ".join(f.name if f.default is MISSING else f"{f.name}=_d_{f.name}"
-                       for f in fs)
-    items = ", ".join(f"{f.name!r}: {f.name}" for f in fs)
-    namespace = {f"_d_{f.name}": f.default for f in fs if f.default is not MISSING}
-    exec(f"def __init__(self, {params}):\n    self.__dict__.update({{{items}}})\n",
-         namespace)
-    init = namespace["__init__"]
-    init.__qualname__, init.__module__ = f"{cls.__qualname__}.__init__", cls.__module__
-    init.__annotations__ = dict(cls.__init__.__annotations__)
-    cls.__init__ = init
-    return cls
-
-
-@_dict_init
+@dict_init
 @dataclass(frozen=True)
 class ShieldState:
     """Everything the CBF shield needs at one control tick.
@@ -290,7 +272,7 @@ except ImportError:  # pragma: no cover - numba missing: numpy
     _finite_kernel = None
 
 
-@_dict_init
+@dict_init
 @dataclass(frozen=True)
 class ControlCommand:
     """What a control filter returns for one tick: the env applies

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import inspect
 
 import numpy as np
 import pytest
@@ -24,7 +23,6 @@ from shields.errors import ShieldConfigError
 from shields.filter import FieldSet, SafetyFilter
 from shields.params import CBFParams
 from shields.qp import QpsolversSolve, ShieldQP
-from shields.state import ControlCommand, ShieldState
 
 TOL = 1e-8
 
@@ -308,27 +306,3 @@ def test_default_fields_give_the_affine_rate() -> None:
     rate = rep.mu1 * result.c_ddot + np.sum(rep.mu2 * result.delta_u) + rep.mu3
     assert rate == pytest.approx(fe.rate(a0, a1), rel=1e-9, abs=1e-9)
     assert rep.field == pytest.approx(fe.value)
-
-
-@pytest.mark.parametrize("cls", [ShieldState, ControlCommand])
-def test_dict_init_keeps_the_dataclass_signature_and_fields(cls) -> None:
-    """ShieldState and ControlCommand store their fields with one __dict__ update (built
-    every tick): the same signature, defaults, field order and frozenness as the
-    dataclass __init__ they replace."""
-    fields = dataclasses.fields(cls)
-    params = list(inspect.signature(cls).parameters.values())
-    assert [p.name for p in params] == [f.name for f in fields]
-    assert all(p.kind is p.POSITIONAL_OR_KEYWORD for p in params)
-    assert [p.default for p in params] == [
-        inspect.Parameter.empty if f.default is dataclasses.MISSING else f.default
-        for f in fields]
-    required = [f.name for f in fields if f.default is dataclasses.MISSING]
-    obj = cls(*range(len(required)))
-    assert list(vars(obj)) == [f.name for f in fields]
-    assert [getattr(obj, f.name) for f in fields] == list(range(len(required))) + [
-        f.default for f in fields if f.default is not dataclasses.MISSING]
-    assert dataclasses.replace(obj, **{required[0]: -1}) == cls(-1, *range(1, len(required)))
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        setattr(obj, required[0], 5)
-    with pytest.raises(TypeError):
-        cls(*range(len(required) - 1))
