@@ -305,7 +305,7 @@ def train(
     checkpoint_freq: int = 25_000,
     safety_log_freq: int = DEFAULT_LOG_FREQ,
     progress_bar: bool = True,
-    torch_threads: int | None = None,
+    torch_threads: int | None = 1,
     verbose: int = 0,
 ) -> TrainResult:
     """Train a stable-baselines3 agent (CPU) with the shield inside every env.
@@ -340,7 +340,11 @@ def train(
         safety_log_freq: steps between ``training_safety.csv`` rows for off-policy
             algorithms (PPO writes one per rollout).
         progress_bar: show a progress bar (SB3's if ``rich`` is installed, else tqdm).
-        torch_threads: ``torch.set_num_threads`` for the run (None: leave it).
+        torch_threads: ``torch.set_num_threads`` for the run, restored after it
+            (None: leave torch's own). One thread by default: the small MLP gains
+            nothing from more, and more fight the env processes for the cores (two
+            envs on two cores: 106 -> 146 steps/s with one thread, README
+            "Performance").
         verbose: SB3 verbosity; 0 keeps the logger off stdout.
 
     Returns:
@@ -363,10 +367,7 @@ def train(
         (out / "monitor").mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"cannot create out_dir {str(out)!r}: {exc.strerror}") from exc
-    if torch_threads is not None:
-        import torch
-
-        torch.set_num_threads(check_int("torch_threads", torch_threads, 1))
+    threads = None if torch_threads is None else check_int("torch_threads", torch_threads, 1)
 
     common = {"env_id": env_id, "shield": bool(shield), "env_kwargs": dict(env_kwargs or {}),
               "shield_kwargs": dict(shield_kwargs or {}), "residual": residual}
@@ -384,6 +385,12 @@ def train(
         if eval_env is not None:
             eval_env = VecNormalize(eval_env, training=False, norm_obs=normalize_obs,
                                     norm_reward=False)
+    threads_before = None
+    if threads is not None:
+        import torch
+
+        threads_before = torch.get_num_threads()
+        torch.set_num_threads(threads)
     try:
         model = build_model(
             name, train_env, seed, algo_kwargs, scale_obs, nominal_init, verbose
@@ -403,6 +410,10 @@ def train(
         train_env.close()
         if eval_env is not None:
             eval_env.close()
+        if threads_before is not None:
+            import torch
+
+            torch.set_num_threads(threads_before)
 
 
 def _save(model: BaseAlgorithm, out: Path, name: str, common: dict[str, Any], seed: int,

@@ -219,3 +219,35 @@ def test_algorithm_name_is_case_insensitive_and_max_envs_scales_with_cpus() -> N
 
     assert check_train_args("PPO", 1, 1, 0, 0, DEFAULT_ENV_ID) == "ppo"
     assert max_envs() == (os.cpu_count() or 1) * 4
+
+
+def test_training_runs_torch_on_one_thread_and_restores_the_callers(tmp_path, monkeypatch):
+    """torch_threads (default 1: more threads fight the env processes for the cores) is
+    set for the run only; the caller's thread count comes back, also after a failure."""
+    import torch
+
+    import agents.train as train_mod
+
+    seen = []
+    real_build = train_mod.build_model
+
+    def build(*args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return real_build(*args, **kwargs)
+
+    monkeypatch.setattr(train_mod, "build_model", build)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        train(DEFAULT_ENV_ID, "ppo", out_dir=tmp_path / "run", shield=False, timesteps=N_STEPS,
+              env_kwargs=EVAL_ENV_KWARGS, algo_kwargs=ALGO_KWARGS, checkpoint_freq=0,
+              eval_freq=0, progress_bar=False)
+        assert seen == [1] and torch.get_num_threads() == 2
+        monkeypatch.setattr(train_mod, "build_model", lambda *a, **k: 1 / 0)
+        with pytest.raises(ZeroDivisionError):
+            train(DEFAULT_ENV_ID, "ppo", out_dir=tmp_path / "bad", shield=False,
+                  timesteps=N_STEPS, env_kwargs=EVAL_ENV_KWARGS, torch_threads=1,
+                  eval_freq=0, progress_bar=False)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
