@@ -392,6 +392,17 @@ def test_render_cell_tool_writes_the_png(tmp_path, monkeypatch):
 
 
 # ---------------------------------------------------------------- distance pruning
+def _a_robot_near_the_human(core: TransportCore, points: np.ndarray,
+                            rng: np.random.Generator) -> np.ndarray:
+    """Random joints with one robot's base within ~0.7 m of the pelvis and the human
+    shifted up to ~0.3 m: contacts and near misses. Sets them in the sim; returns q."""
+    q = core.q0 + rng.normal(0.0, 0.5, core.q0.shape)
+    q[rng.integers(N_ROBOTS), :2] = points[2, :2] + rng.normal(0.0, 0.7, 2)
+    core.sim.reset_robots(q, np.zeros_like(q))
+    core.sim.set_human_points(points + [rng.normal(0.0, 0.3), 0.0, 0.0])
+    return q
+
+
 def test_pruned_distance_equals_every_pair_query_exactly():
     """min_human_robot_distance with the link frames queries a few (bone, link) pairs,
     posing only their capsules in PyBullet; its value must be the very number of the
@@ -405,10 +416,7 @@ def test_pruned_distance_equals_every_pair_query_exactly():
         rng = np.random.default_rng(1)
         close = lazy = 0
         for _ in range(120):
-            q = core.q0 + rng.normal(0.0, 0.5, core.q0.shape)
-            q[rng.integers(N_ROBOTS), :2] = points[2, :2] + rng.normal(0.0, 0.7, 2)
-            sim.reset_robots(q, np.zeros_like(q))
-            sim.set_human_points(points + [rng.normal(0.0, 0.3), 0.0, 0.0])
+            q = _a_robot_near_the_human(core, points, rng)
             kin = forward_kinematics(q)
             # the pruned query first: it poses only the capsules it asks about
             pruned = sim.min_human_robot_distance(link_pos=kin.link_pos, link_rot=kin.link_rot)
@@ -589,10 +597,7 @@ def test_every_bound_is_below_its_pairs_true_distance():
         links = sim._hulls[0].tolist()
         tighter = shortfall = 0
         for _ in range(40):
-            q = core.q0 + rng.normal(0.0, 0.5, core.q0.shape)
-            q[rng.integers(N_ROBOTS), :2] = points[2, :2] + rng.normal(0.0, 0.7, 2)
-            sim.reset_robots(q, np.zeros_like(q))
-            sim.set_human_points(points + [rng.normal(0.0, 0.3), 0.0, 0.0])
+            q = _a_robot_near_the_human(core, points, rng)
             sim.sync_human()
             kin = forward_kinematics(q)
             bound = sim._distance_bounds_numpy(kin.link_pos, kin.link_rot)
