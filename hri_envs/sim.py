@@ -14,21 +14,27 @@ simulated robots get (checked, not assumed). Viscous friction ``F qd`` is
 applied explicitly as a joint torque, so ``h = C qd + F qd + g`` is exactly
 what the simulated plant feels.
 
+The dynamics model, M(q), h(q, qd) and the inverse dynamics, is the URDF's rigid
+chain (``hri_envs.dynamics``, compiled in ``hri_envs.dynamics_kernel``): the numbers
+of PyBullet's ``calculateMassMatrix`` and ``calculateInverseDynamics`` to ~1e-15
+relative (tests/hri_envs/test_dynamics.py), for every robot in one call instead of
+one PyBullet call per robot and quantity.
+
 Fidelity (``fidelity=``): ``"paper"`` (the default, and what ``hri reproduce`` runs)
-steps that loop at ``physics_hz``. ``"ideal"`` is the ideal-actuator mode for training:
-once per control period the torque M qdd_ref + h, from PyBullet's M(q) and h(q, qd) of
-the period's start (the inverse dynamics, to rounding), is clipped to the limits exactly
-as above; the acceleration those torques give (qdd_ref, or
-M^-1 (tau - h) where a torque was clipped) is held over the period and integrated
-exactly (q += qd T + qdd T^2 / 2, qd += qdd T), and PyBullet still measures every
-distance.
+steps that loop at ``physics_hz``, PyBullet integrating the plant. ``"ideal"`` is the
+ideal-actuator mode for training: once per control period the torque M qdd_ref + h
+of the period's start is clipped to the limits exactly as above; the acceleration
+those torques give (qdd_ref, or M^-1 (tau - h) where a torque was clipped) is held
+over the period and integrated exactly (q += qd T + qdd T^2 / 2, qd += qdd T), and
+PyBullet measures every distance on the new joint state (sent to it lazily, robot by
+robot, when a query reads it).
 
 Cost: a PyBullet call through ``BulletClient`` costs a Python attribute lookup and a
-wrapper call besides the call itself, and the inner loop makes ten calls per physics
-step, so the hot paths call the ``pybullet`` functions with the client id directly.
-The joint state is read once per physics state and cached (the control tick's first
-read is the inner loop's last), and M(q), h(q, qd) are kept for the current state, so
-the shield's dynamics terms cost no further call.
+wrapper call besides the call itself, and the inner loop makes seven calls per
+physics step, so the hot paths call the ``pybullet`` functions with the client id
+directly. The joint state is read once per physics state and cached (the control
+tick's first read is the inner loop's last), and M(q), h(q, qd) are kept for the
+current state, so the shield's dynamics terms cost no further call.
 """
 
 from __future__ import annotations
@@ -40,13 +46,19 @@ import weakref
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from importlib import resources
 from itertools import islice
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from hri_envs.checks import check_number, check_positive_int
+from hri_envs.dynamics import GRAVITY, RigidChain
+from hri_envs.dynamics import bias as chain_bias
+from hri_envs.dynamics import inverse_dynamics as chain_inverse_dynamics
+from hri_envs.dynamics import mass_matrix as chain_mass_matrix
 from hri_envs.errors import ConfigurationError, HeadlessGuiWarning, StateError
 from hri_envs.native_output import quiet_native_output
 from hri_envs.robot import LINK_NAMES
@@ -61,6 +73,11 @@ try:  # compiled per-tick geometry (numba is a runtime dependency; numpy is the 
     from hri_envs.sim_kernels import smallest as _smallest
 except ImportError:  # pragma: no cover - numba missing: the numpy reference
     _capsule_poses = _distance_bounds_kernel = _smallest = None
+try:
+    from hri_envs.dynamics_kernel import computed_torque as _computed_torque
+    from hri_envs.dynamics_kernel import mass_and_bias as _mass_and_bias
+except ImportError:  # pragma: no cover - numba missing: the numpy reference
+    _computed_torque = _mass_and_bias = None
 
 ROBOT_URDF = "mobile_smart_six.urdf"
 ARM_JOINT_NAMES = ("base_x", "base_y", "j1", "j2", "j3", "j4", "j5", "j6")
@@ -212,6 +229,8 @@ class BulletWorld:
         self._bone_half = np.array([0.5 * c.length for c in self.human_capsules])
         self._bone_radius = np.array([c.radius for c in self.human_capsules])
         self.fidelity = config.get("fidelity", "paper")
+        # the robots' dynamics model, the URDF's rigid chain (module docstring)
+        self._chain = _robot_chain()
         self._closed = True
         self.gui = False  # whether the open client is a GUI one (see _gui_mode)
         self._fell_back = False
@@ -227,6 +246,7 @@ class BulletWorld:
         self._cid = self._bc._client  # for direct pybullet calls (module docstring)
         self._state: tuple[np.ndarray, np.ndarray] | None = None  # (q, qd) of this state
         self._dynamics: dict[str, np.ndarray] = {}  # M, h at that state
+        self._robot_pending = [False] * self.n_robots  # joints not yet sent (ideal mode)
         self._load_poses: dict[int, tuple] = {}  # the pose each load was last sent
         if self.gui:
             global _gui_world
@@ -326,6 +346,7 @@ class BulletWorld:
         q, qd = self._check_joint_array(q, "q"), self._check_joint_array(qd, "qd")
         self._state = None
         self._dynamics = {}
+        self._robot_pending = [False] * self.n_robots
         for body, qi, qdi in zip(self.robots, q, qd, strict=True):
             for j, qj, qdj in zip(self.joint_indices, qi, qdi, strict=True):
                 self._bc.resetJointState(body, j, qj, qdj)
@@ -370,13 +391,8 @@ class BulletWorld:
         if self._state is None:
             self._state = self._read_state()
         dyn = self._dynamics
-        if "M" not in dyn:
-            mass, cid = pybullet.calculateMassMatrix, self._cid
-            dyn["M"] = np.array([mass(b, qi, physicsClientId=cid)
-                                 for b, qi in zip(self.robots, self._state[0].tolist())])
-        if "h" not in dyn:
-            q, qd = self._state
-            dyn["h"] = self._inverse_dynamics(q, qd, np.zeros(qd.shape))
+        if "M" not in dyn or "h" not in dyn:
+            dyn["M"], dyn["h"] = self._chain_dynamics(*self._state)
         return dyn["M"].copy(), dyn["h"].copy()
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
@@ -384,9 +400,7 @@ class BulletWorld:
         q = self._check_joint_array(q, "q")
         if self._at_state(q) and "M" in self._dynamics:
             return self._dynamics["M"].copy()
-        mass, cid = pybullet.calculateMassMatrix, self._cid
-        out = np.array([mass(b, qi.tolist(), physicsClientId=cid)
-                        for b, qi in zip(self.robots, q)])
+        out = self._chain_dynamics(q, np.zeros(q.shape))[0]
         if self._at_state(q):
             self._dynamics["M"] = out.copy()
         return out
@@ -409,12 +423,20 @@ class BulletWorld:
         return self._inverse_dynamics(q, qd, qdd)
 
     def _inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        inv, cid = pybullet.calculateInverseDynamics, self._cid
-        tau = np.array([
-            inv(b, qi, qdi, qddi, physicsClientId=cid)
-            for b, qi, qdi, qddi in zip(self.robots, q.tolist(), qd.tolist(), qdd.tolist())
-        ])
-        return tau + self.friction * qd
+        mass, h = self._chain_dynamics(q, qd)
+        return np.matmul(mass, qdd[..., None])[..., 0] + h
+
+    def _chain_dynamics(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(M, h) of the robots' rigid chain (hri_envs.dynamics), the friction F qd in h."""
+        c = self._chain
+        if _mass_and_bias is not None:
+            mass, h = _mass_and_bias(np.ascontiguousarray(q), np.ascontiguousarray(qd), c.rot,
+                                     c.pos, c.axis, c.prismatic, c.mass, c.com, c.inertia,
+                                     GRAVITY)
+        else:  # pragma: no cover - numba missing
+            mass = np.array([chain_mass_matrix(c, qi) for qi in q])
+            h = np.array([chain_bias(c, qi, qdi) for qi, qdi in zip(q, qd, strict=True)])
+        return mass, h + self.friction * qd
 
     def run_inner_loop(self, qdd_ref: np.ndarray, n_steps: int) -> InnerLoopReport:
         """Track ``qdd_ref`` (N, 8) for ``n_steps`` physics steps with computed torque.
@@ -427,44 +449,47 @@ class BulletWorld:
             raise ConfigurationError(f"n_steps must be >= 1, got {n_steps}")
         if self.fidelity == "ideal":
             return self._ideal_period(qdd_ref, n_steps)
-        # Plain floats per physics step: the same IEEE operations as the array form
-        # tau = ID(q, qd, qdd_ref) + F qd, clip, applied = clip - F qd, without ~10 numpy
-        # calls on 24 numbers per step.
+        # One compiled call per physics step computes every robot's torque from the
+        # chain (hri_envs.dynamics_kernel.computed_torque), between the joint reads and
+        # the torque writes that PyBullet needs per robot.
         q, qd = self.joint_state()
-        qd_start = qd
-        refs, friction = qdd_ref.tolist(), self.friction.tolist()
-        tau_max = self.tau_max.tolist()
-        tau_min = [-t for t in tau_max]
-        get, inv = pybullet.getJointStates, pybullet.calculateInverseDynamics
-        motor, step, cid = pybullet.setJointMotorControlArray, pybullet.stepSimulation, self._cid
-        torque_mode, idx, joints = pybullet.TORQUE_CONTROL, self.joint_indices, range(8)
-        saturated = [[0] * 8 for _ in self.robots]
-        torques = [[0.0] * 8 for _ in self.robots]
-        q_rows, qd_rows = q.tolist(), qd.tolist()
+        qd_start = qd.copy()  # q and qd are refilled in place
+        c = self._chain
+        torques, applied = np.empty(q.shape), np.empty(q.shape)
+        saturated = np.zeros(q.shape, dtype=np.int64)
+        get, motor = pybullet.getJointStates, pybullet.setJointMotorControlArray
+        step, cid = pybullet.stepSimulation, self._cid
+        torque_mode, idx = pybullet.TORQUE_CONTROL, self.joint_indices
+        qdd_ref = np.ascontiguousarray(qdd_ref)
         for k in range(n_steps):
-            for i, body in enumerate(self.robots):
-                if k:
+            if k:
+                for i, body in enumerate(self.robots):
                     states = get(body, idx, physicsClientId=cid)
-                    q_i, qd_i = [s[0] for s in states], [s[1] for s in states]
-                else:
-                    q_i, qd_i = q_rows[i], qd_rows[i]
-                tau = inv(body, q_i, qd_i, refs[i], physicsClientId=cid)
-                sat, out, applied = saturated[i], torques[i], [0.0] * 8
-                for j in joints:
-                    felt = friction[j] * qd_i[j]
-                    t = tau[j] + felt
-                    c = min(max(t, tau_min[j]), tau_max[j])
-                    if c != t:
-                        sat[j] += 1
-                    out[j] = c
-                    applied[j] = c - felt
-                motor(body, idx, torque_mode, forces=applied, physicsClientId=cid)
+                    q[i] = [s[0] for s in states]
+                    qd[i] = [s[1] for s in states]
+            self._computed_torque(q, qd, qdd_ref, c, torques, saturated, applied)
+            for body, forces in zip(self.robots, applied.tolist()):
+                motor(body, idx, torque_mode, forces=forces, physicsClientId=cid)
             step(physicsClientId=cid)
         self._dynamics = {}
         self._state = self._read_state()
         qdd_measured = (self._state[1] - qd_start) / (n_steps * self.dt)
-        return InnerLoopReport(torques=np.array(torques), saturated=np.array(saturated),
+        return InnerLoopReport(torques=torques, saturated=saturated.astype(int),
                                qdd_measured=qdd_measured)
+
+    def _computed_torque(self, q, qd, qdd_ref, c, torques, saturated, applied) -> None:
+        """One physics step's clipped computed torque (dynamics_kernel.computed_torque)."""
+        if _computed_torque is not None:
+            _computed_torque(q, qd, qdd_ref, self.friction, self.tau_max, c.rot, c.pos, c.axis,
+                             c.prismatic, c.mass, c.com, c.inertia, GRAVITY, torques,
+                             saturated, applied)
+            return
+        for r in range(q.shape[0]):  # pragma: no cover - numba missing: the reference
+            felt = self.friction * qd[r]
+            tau = chain_inverse_dynamics(c, q[r], qd[r], qdd_ref[r]) + felt
+            torques[r] = np.clip(tau, -self.tau_max, self.tau_max)
+            saturated[r] += torques[r] != tau
+            applied[r] = torques[r] - felt
 
     def _ideal_period(self, qdd_ref: np.ndarray, n_steps: int) -> InnerLoopReport:
         """One control period with ideal actuators: exact integration of the acceleration
@@ -484,11 +509,13 @@ class BulletWorld:
         period = n_steps * self.dt
         q_new = q + qd * period + (0.5 * period * period) * qdd
         qd_new = qd + qdd * period
-        reset, idx, cid = pybullet.resetJointStatesMultiDof, self.joint_indices, self._cid
-        for body, qi, qdi in zip(self.robots, q_new.tolist(), qd_new.tolist()):
-            reset(body, idx, [[v] for v in qi], [[v] for v in qdi], physicsClientId=cid)
         self._dynamics = {}
         self._state = (q_new, qd_new)
+        # PyBullet learns the new joints when a distance query reads a robot (the
+        # state itself lives here): typically one or two of the robots a tick
+        self._robot_pending = [True] * self.n_robots
+        if self.gui:
+            self.sync_robots()
         return InnerLoopReport(torques=clipped, saturated=hit.astype(int) * n_steps,
                                qdd_measured=qdd.copy())
 
@@ -520,6 +547,21 @@ class BulletWorld:
                 self.human_bones[bone], centres[bone].tolist(), quats[bone].tolist(),
                 physicsClientId=self._cid)
             self._bone_pending[bone] = False
+
+    def _place_robot(self, r: int) -> None:
+        """Send robot ``r``'s joint state to PyBullet (ideal mode, see _ideal_period)."""
+        q, qd = self._state
+        pybullet.resetJointStatesMultiDof(
+            self.robots[r], self.joint_indices, [[v] for v in q[r].tolist()],
+            [[v] for v in qd[r].tolist()], physicsClientId=self._cid)
+        self._robot_pending[r] = False
+
+    def sync_robots(self) -> None:
+        """Send every robot's pending joint state to PyBullet (the ideal mode integrates
+        the joints itself and tells PyBullet when a query reads them)."""
+        for r, pending in enumerate(self._robot_pending):
+            if pending:
+                self._place_robot(r)
 
     def sync_human(self) -> None:
         """Send every pending capsule pose to PyBullet (see set_human_points)."""
@@ -568,6 +610,7 @@ class BulletWorld:
             bodies = self.robots if robots is None else [self.robots[i] for i in robots]
             closest, cid = pybullet.getClosestPoints, self._cid
             self.sync_human()
+            self.sync_robots()
             best = np.inf
             for bone in self.human_bones:
                 for robot in bodies:
@@ -581,10 +624,10 @@ class BulletWorld:
             link_pos, link_rot = link_pos[list(rows)], link_rot[list(rows)]
         flat = self._distance_bounds(link_pos, link_rot).ravel()
         pairs = self._pairs.get(rows)
-        if pairs is None:  # (bone, its body, robot body, link) of each flat bound index
+        if pairs is None:  # (bone, its body, robot, its body, link) of each flat bound index
             links = self._hulls[0].tolist()
             pairs = self._pairs[rows] = [
-                (bone, self.human_bones[bone], self.robots[r], link)
+                (bone, self.human_bones[bone], r, self.robots[r], link)
                 for bone in range(len(self.human_bones)) for r in rows for link in links]
         if _smallest is not None and flat.size > FIRST_BOUNDS:
             idx, val = _smallest(flat, FIRST_BOUNDS)
@@ -601,12 +644,15 @@ class BulletWorld:
         nondecreasing bound) until a bound reaches the best distance: (best, whether a
         bound did)."""
         pending, closest, cid = self._bone_pending, pybullet.getClosestPoints, self._cid
+        moved = self._robot_pending
         for k, lb in ordered:
             if lb >= best or lb > MAX_DISTANCE_QUERY:
                 return best, True
-            bone, body, robot, link = pairs[k]
+            bone, body, r, robot, link = pairs[k]
             if pending[bone]:
                 self._place_bone(bone)
+            if moved[r]:
+                self._place_robot(r)
             for pt in closest(body, robot, MAX_DISTANCE_QUERY, linkIndexB=link,
                               physicsClientId=cid):
                 if pt[8] < best:
@@ -675,6 +721,7 @@ class BulletWorld:
     def render(self, camera: CameraSpec = CameraSpec()) -> np.ndarray:
         """An RGB image (H, W, 3) uint8 from a fixed camera, headless."""
         self.sync_human()
+        self.sync_robots()
         bc = self._bc
         view = bc.computeViewMatrixFromYawPitchRoll(
             camera.target, camera.distance, camera.yaw, camera.pitch, 0.0, 2
@@ -699,7 +746,11 @@ class BulletWorld:
 
     @property
     def client_id(self) -> int:
-        """The PyBullet physics client id (see :func:`is_connected`)."""
+        """The PyBullet physics client id (see :func:`is_connected`).
+
+        Poses are sent to PyBullet when a query of this class reads them: call
+        ``sync_human()`` and ``sync_robots()`` before querying the client directly.
+        """
         return self._bc._client
 
     def close(self) -> None:
@@ -794,6 +845,12 @@ def _link_capsules(urdf, link_index: dict[str, int]) -> tuple[np.ndarray, ...]:
             np.array(axis, dtype=float), np.array(half, dtype=float),
             np.array(radius, dtype=float), np.array(box_axes, dtype=float),
             np.array(box_half, dtype=float))
+
+
+@lru_cache(maxsize=1)
+def _robot_chain() -> RigidChain:
+    """The robot's rigid chain (its URDF read once per process)."""
+    return RigidChain.from_urdf(Path(str(BulletWorld._urdf_path())), ARM_JOINT_NAMES)
 
 
 def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:

@@ -431,6 +431,40 @@ def test_pruned_distance_equals_every_pair_query_exactly():
         core.close()
 
 
+def test_ideal_robots_sent_lazily_give_the_eager_distance():
+    """fidelity='ideal' integrates the joints itself and sends a robot's joints to
+    PyBullet only when a distance query reads that robot: the pruned value must equal
+    the every-pair query's (which sends every robot first), and PyBullet must hold the
+    integrated joints afterwards. Control: before the query PyBullet's joints are stale."""
+    from hri_envs.kinematics import forward_kinematics
+
+    core = TransportCore(fidelity="ideal")
+    try:
+        core.reset(np.random.default_rng(0))
+        sim, points = core.sim, core.human_state.positions
+        rng = np.random.default_rng(3)
+        stale = lazy = 0
+        for _ in range(60):
+            _a_robot_near_the_human(core, points, rng)
+            sim.run_inner_loop(rng.normal(0.0, 2.0, (N_ROBOTS, 8)), STEPS_PER_CONTROL)
+            q, qd = sim.joint_state()
+            held = np.array([[s[0] for s in sim._bc.getJointStates(body, sim.joint_indices)]
+                             for body in sim.robots])
+            stale += not np.array_equal(held, q)
+            kin = forward_kinematics(q)
+            pruned = sim.min_human_robot_distance(link_pos=kin.link_pos, link_rot=kin.link_rot)
+            lazy += any(sim._robot_pending)
+            assert pruned == sim.min_human_robot_distance()
+            for body, q_r, qd_r in zip(sim.robots, q, qd, strict=True):
+                states = sim._bc.getJointStates(body, sim.joint_indices)
+                np.testing.assert_array_equal([s[0] for s in states], q_r)
+                np.testing.assert_array_equal([s[1] for s in states], qd_r)
+        assert stale == 60  # the control: without the query PyBullet lags
+        assert lazy > 10  # and the pruned queries left robots unsent
+    finally:
+        core.close()
+
+
 # ---------------------------------------------------------------- fidelity
 def test_ideal_fidelity_integrates_the_clipped_computed_torque_exactly():
     """fidelity='ideal': one exact step of the acceleration M^-1 (clip(tau) - h), tau the

@@ -1,0 +1,230 @@
+"""Compiled M(q) and h(q, qd) of every robot in one call (behind hri_envs.sim's ideal mode).
+
+The recursion of the numpy reference ``hri_envs.dynamics`` (recursive Newton-Euler in
+link coordinates; column j of M is the joint forces of qdd = e_j with no velocity and
+no gravity), written as loops over robots, bodies and coordinates: the reference's
+small-array numpy calls cost far more than its arithmetic. In the columns of M the
+bodies below joint j do not move, so their terms, exact zeros in the reference, are
+skipped, and so are those of the angular velocity, zero at rest. The tests hold this kernel to the reference and both to PyBullet (~1e-12).
+Compiled on first use (numba, cache=True).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def _frames(q, rot0, pos0, axis, prismatic, rot, pos):
+    """Each body's rotation in its parent (n, 3, 3) and origin there (n, 3) at q."""
+    for k in range(q.shape[0]):
+        a0, a1, a2 = axis[k, 0], axis[k, 1], axis[k, 2]
+        if prismatic[k]:
+            for i in range(3):
+                for j in range(3):
+                    rot[k, i, j] = rot0[k, i, j]
+                pos[k, i] = pos0[k, i] + (rot0[k, i, 0] * a0 + rot0[k, i, 1] * a1
+                                          + rot0[k, i, 2] * a2) * q[k]
+            continue
+        s, c = np.sin(q[k]), np.cos(q[k])
+        v = 1.0 - c
+        # Rodrigues: I + s S(a) + (1 - c) S(a)^2, as the reference forms it
+        j00 = 1.0 + v * (-a2 * a2 - a1 * a1)
+        j01 = s * -a2 + v * (a1 * a0)
+        j02 = s * a1 + v * (a2 * a0)
+        j10 = s * a2 + v * (a0 * a1)
+        j11 = 1.0 + v * (-a2 * a2 - a0 * a0)
+        j12 = s * -a0 + v * (a2 * a1)
+        j20 = s * -a1 + v * (a0 * a2)
+        j21 = s * a0 + v * (a1 * a2)
+        j22 = 1.0 + v * (-a1 * a1 - a0 * a0)
+        for i in range(3):
+            r0, r1, r2 = rot0[k, i, 0], rot0[k, i, 1], rot0[k, i, 2]
+            rot[k, i, 0] = r0 * j00 + r1 * j10 + r2 * j20
+            rot[k, i, 1] = r0 * j01 + r1 * j11 + r2 * j21
+            rot[k, i, 2] = r0 * j02 + r1 * j12 + r2 * j22
+            pos[k, i] = pos0[k, i]
+
+
+@njit(cache=True, nogil=True)
+def _rne(rot, pos, axis, prismatic, mass, com, inertia, qd, qdd, gravity, first, out, work):
+    """out[k] (k >= first) = joint forces of (qd, qdd) under ``gravity``; the bodies
+    before ``first`` must be at rest with no acceleration (true for M's columns).
+    ``work`` is scratch space, (2 n + 7, 3)."""
+    n = rot.shape[0]
+    f_body, t_body = work[:n], work[n:2 * n]
+    om, al, ac, w, f, t, g = (work[2 * n], work[2 * n + 1], work[2 * n + 2], work[2 * n + 3],
+                              work[2 * n + 4], work[2 * n + 5], work[2 * n + 6])
+    for i in range(3):
+        om[i] = al[i] = ac[i] = f[i] = t[i] = 0.0
+    ac[2] = gravity
+    for k in range(first, n):
+        p0, p1, p2 = pos[k, 0], pos[k, 1], pos[k, 2]
+        # acc + alpha x p + omega x (omega x p), in the parent frame
+        x0 = om[1] * p2 - om[2] * p1
+        x1 = om[2] * p0 - om[0] * p2
+        x2 = om[0] * p1 - om[1] * p0
+        w[0] = ac[0] + (al[1] * p2 - al[2] * p1) + (om[1] * x2 - om[2] * x1)
+        w[1] = ac[1] + (al[2] * p0 - al[0] * p2) + (om[2] * x0 - om[0] * x2)
+        w[2] = ac[2] + (al[0] * p1 - al[1] * p0) + (om[0] * x1 - om[1] * x0)
+        o0, o1, o2 = om[0], om[1], om[2]
+        l0, l1, l2 = al[0], al[1], al[2]
+        for i in range(3):  # into the body's frame: R^T
+            ac[i] = rot[k, 0, i] * w[0] + rot[k, 1, i] * w[1] + rot[k, 2, i] * w[2]
+            om[i] = rot[k, 0, i] * o0 + rot[k, 1, i] * o1 + rot[k, 2, i] * o2
+            al[i] = rot[k, 0, i] * l0 + rot[k, 1, i] * l1 + rot[k, 2, i] * l2
+        a0, a1, a2 = axis[k, 0], axis[k, 1], axis[k, 2]
+        u0, u1, u2 = qd[k] * a0, qd[k] * a1, qd[k] * a2
+        if prismatic[k]:
+            ac[0] = ac[0] + 2.0 * (om[1] * u2 - om[2] * u1) + qdd[k] * a0
+            ac[1] = ac[1] + 2.0 * (om[2] * u0 - om[0] * u2) + qdd[k] * a1
+            ac[2] = ac[2] + 2.0 * (om[0] * u1 - om[1] * u0) + qdd[k] * a2
+        else:
+            al[0] = al[0] + (om[1] * u2 - om[2] * u1) + qdd[k] * a0
+            al[1] = al[1] + (om[2] * u0 - om[0] * u2) + qdd[k] * a1
+            al[2] = al[2] + (om[0] * u1 - om[1] * u0) + qdd[k] * a2
+            om[0] = om[0] + u0
+            om[1] = om[1] + u1
+            om[2] = om[2] + u2
+        c0, c1, c2 = com[k, 0], com[k, 1], com[k, 2]
+        x0 = om[1] * c2 - om[2] * c1
+        x1 = om[2] * c0 - om[0] * c2
+        x2 = om[0] * c1 - om[1] * c0
+        m = mass[k]
+        f_body[k, 0] = m * (ac[0] + (al[1] * c2 - al[2] * c1) + (om[1] * x2 - om[2] * x1))
+        f_body[k, 1] = m * (ac[1] + (al[2] * c0 - al[0] * c2) + (om[2] * x0 - om[0] * x2))
+        f_body[k, 2] = m * (ac[2] + (al[0] * c1 - al[1] * c0) + (om[0] * x1 - om[1] * x0))
+        ia0 = inertia[k, 0, 0] * al[0] + inertia[k, 0, 1] * al[1] + inertia[k, 0, 2] * al[2]
+        ia1 = inertia[k, 1, 0] * al[0] + inertia[k, 1, 1] * al[1] + inertia[k, 1, 2] * al[2]
+        ia2 = inertia[k, 2, 0] * al[0] + inertia[k, 2, 1] * al[1] + inertia[k, 2, 2] * al[2]
+        iw0 = inertia[k, 0, 0] * om[0] + inertia[k, 0, 1] * om[1] + inertia[k, 0, 2] * om[2]
+        iw1 = inertia[k, 1, 0] * om[0] + inertia[k, 1, 1] * om[1] + inertia[k, 1, 2] * om[2]
+        iw2 = inertia[k, 2, 0] * om[0] + inertia[k, 2, 1] * om[1] + inertia[k, 2, 2] * om[2]
+        t_body[k, 0] = ia0 + (om[1] * iw2 - om[2] * iw1)
+        t_body[k, 1] = ia1 + (om[2] * iw0 - om[0] * iw2)
+        t_body[k, 2] = ia2 + (om[0] * iw1 - om[1] * iw0)
+    for k in range(n - 1, first - 1, -1):
+        if k + 1 < n:
+            for i in range(3):  # the child's force and moment in this frame
+                g[i] = rot[k + 1, i, 0] * f[0] + rot[k + 1, i, 1] * f[1] + rot[k + 1, i, 2] * f[2]
+                w[i] = rot[k + 1, i, 0] * t[0] + rot[k + 1, i, 1] * t[1] + rot[k + 1, i, 2] * t[2]
+            p0, p1, p2 = pos[k + 1, 0], pos[k + 1, 1], pos[k + 1, 2]
+            t[0] = w[0] + (p1 * g[2] - p2 * g[1])
+            t[1] = w[1] + (p2 * g[0] - p0 * g[2])
+            t[2] = w[2] + (p0 * g[1] - p1 * g[0])
+            f[0], f[1], f[2] = g[0], g[1], g[2]
+        c0, c1, c2 = com[k, 0], com[k, 1], com[k, 2]
+        b0, b1, b2 = f_body[k, 0], f_body[k, 1], f_body[k, 2]
+        t[0] = (t[0] + t_body[k, 0]) + (c1 * b2 - c2 * b1)
+        t[1] = (t[1] + t_body[k, 1]) + (c2 * b0 - c0 * b2)
+        t[2] = (t[2] + t_body[k, 2]) + (c0 * b1 - c1 * b0)
+        f[0], f[1], f[2] = f[0] + b0, f[1] + b1, f[2] + b2
+        if prismatic[k]:
+            out[k] = f[0] * axis[k, 0] + f[1] * axis[k, 1] + f[2] * axis[k, 2]
+        else:
+            out[k] = t[0] * axis[k, 0] + t[1] * axis[k, 1] + t[2] * axis[k, 2]
+
+
+@njit(cache=True, nogil=True)
+def _mass_column(rot, pos, axis, prismatic, mass, com, inertia, j, out, work):
+    """out[k] (k >= j) = M[k, j]: _rne of qdd = e_j at rest without gravity, the terms
+    of omega (zero throughout) left out."""
+    n = rot.shape[0]
+    f_body, t_body = work[:n], work[n:2 * n]
+    al, ac, w, f, t, g = (work[2 * n + 1], work[2 * n + 2], work[2 * n + 3],
+                          work[2 * n + 4], work[2 * n + 5], work[2 * n + 6])
+    for i in range(3):
+        al[i] = ac[i] = f[i] = t[i] = 0.0
+        if prismatic[j]:
+            ac[i] = axis[j, i]
+        else:
+            al[i] = axis[j, i]
+    for k in range(j, n):
+        if k > j:
+            p0, p1, p2 = pos[k, 0], pos[k, 1], pos[k, 2]
+            w[0] = ac[0] + (al[1] * p2 - al[2] * p1)
+            w[1] = ac[1] + (al[2] * p0 - al[0] * p2)
+            w[2] = ac[2] + (al[0] * p1 - al[1] * p0)
+            l0, l1, l2 = al[0], al[1], al[2]
+            for i in range(3):
+                ac[i] = rot[k, 0, i] * w[0] + rot[k, 1, i] * w[1] + rot[k, 2, i] * w[2]
+                al[i] = rot[k, 0, i] * l0 + rot[k, 1, i] * l1 + rot[k, 2, i] * l2
+        c0, c1, c2 = com[k, 0], com[k, 1], com[k, 2]
+        m = mass[k]
+        f_body[k, 0] = m * (ac[0] + (al[1] * c2 - al[2] * c1))
+        f_body[k, 1] = m * (ac[1] + (al[2] * c0 - al[0] * c2))
+        f_body[k, 2] = m * (ac[2] + (al[0] * c1 - al[1] * c0))
+        for i in range(3):
+            t_body[k, i] = inertia[k, i, 0] * al[0] + inertia[k, i, 1] * al[1] \
+                + inertia[k, i, 2] * al[2]
+    for k in range(n - 1, j - 1, -1):
+        if k + 1 < n:
+            for i in range(3):
+                g[i] = rot[k + 1, i, 0] * f[0] + rot[k + 1, i, 1] * f[1] + rot[k + 1, i, 2] * f[2]
+                w[i] = rot[k + 1, i, 0] * t[0] + rot[k + 1, i, 1] * t[1] + rot[k + 1, i, 2] * t[2]
+            p0, p1, p2 = pos[k + 1, 0], pos[k + 1, 1], pos[k + 1, 2]
+            t[0] = w[0] + (p1 * g[2] - p2 * g[1])
+            t[1] = w[1] + (p2 * g[0] - p0 * g[2])
+            t[2] = w[2] + (p0 * g[1] - p1 * g[0])
+            f[0], f[1], f[2] = g[0], g[1], g[2]
+        c0, c1, c2 = com[k, 0], com[k, 1], com[k, 2]
+        b0, b1, b2 = f_body[k, 0], f_body[k, 1], f_body[k, 2]
+        t[0] = (t[0] + t_body[k, 0]) + (c1 * b2 - c2 * b1)
+        t[1] = (t[1] + t_body[k, 1]) + (c2 * b0 - c0 * b2)
+        t[2] = (t[2] + t_body[k, 2]) + (c0 * b1 - c1 * b0)
+        f[0], f[1], f[2] = f[0] + b0, f[1] + b1, f[2] + b2
+        if prismatic[k]:
+            out[k] = f[0] * axis[k, 0] + f[1] * axis[k, 1] + f[2] * axis[k, 2]
+        else:
+            out[k] = t[0] * axis[k, 0] + t[1] * axis[k, 1] + t[2] * axis[k, 2]
+
+
+@njit(cache=True, nogil=True)
+def mass_and_bias(q, qd, rot0, pos0, axis, prismatic, mass, com, inertia, gravity):
+    """(M (N, n, n), h (N, n)) of robots at q, qd (N, n): the chain's M(q) and
+    C(q, qd) qd + g(q) (no friction)."""
+    n_rob, n = q.shape
+    big_m = np.zeros((n_rob, n, n))
+    h = np.empty((n_rob, n))
+    rot = np.empty((n, 3, 3))
+    pos = np.empty((n, 3))
+    rest = np.zeros(n)
+    column = np.empty(n)
+    work = np.empty((2 * n + 7, 3))
+    for r in range(n_rob):
+        _frames(q[r], rot0, pos0, axis, prismatic, rot, pos)
+        _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], rest, gravity, 0, h[r], work)
+        for j in range(n):
+            _mass_column(rot, pos, axis, prismatic, mass, com, inertia, j, column, work)
+            for i in range(j, n):  # M is symmetric: the rows above j from column i
+                big_m[r, i, j] = column[i]
+                big_m[r, j, i] = column[i]
+    return big_m, h
+
+
+@njit(cache=True, nogil=True)
+def computed_torque(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic, mass,
+                    com, inertia, gravity, torques, saturated, applied):
+    """One physics step of the computed-torque inner loop for every robot (hri_envs.sim):
+    tau = RNE(q, qd, qdd_ref) + F qd clipped to +-tau_max into ``torques``, each clipped
+    joint counted in ``saturated``, and ``applied`` = the clipped torque less the
+    friction F qd that the plant's joints are given explicitly. The operations of the
+    float loop it replaces, in its order."""
+    n_rob, n = q.shape
+    rot = np.empty((n, 3, 3))
+    pos = np.empty((n, 3))
+    tau = np.empty(n)
+    work = np.empty((2 * n + 7, 3))
+    for r in range(n_rob):
+        _frames(q[r], rot0, pos0, axis, prismatic, rot, pos)
+        _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], qdd_ref[r], gravity, 0,
+             tau, work)
+        for j in range(n):
+            felt = friction[j] * qd[r, j]
+            t = tau[j] + felt
+            c = min(max(t, -tau_max[j]), tau_max[j])
+            if c != t:
+                saturated[r, j] += 1
+            torques[r, j] = c
+            applied[r, j] = c - felt
