@@ -79,7 +79,7 @@ def bench(n_robots: int, calls: int, seed: int = 0) -> dict[str, tuple[float, fl
         return {
             "M and h, PyBullet": _time(pybullet_dynamics, calls),
             "M and h, chain kernel": _time(
-                lambda: mass_and_bias(q, qd, *chain)[1] + friction * qd, calls),
+                lambda: mass_and_bias(q, qd, friction, *chain), calls),
             "computed torque, PyBullet + floats": _time(pybullet_torque, calls),
             "computed torque, chain kernel": _time(
                 lambda: computed_torque(q, qd, qdd, friction, lim.tau_max, *chain, torques,

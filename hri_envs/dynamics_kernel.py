@@ -1,12 +1,12 @@
-"""Compiled M(q) and h(q, qd) of every robot in one call (behind hri_envs.sim's ideal mode).
+"""Compiled M(q), h(q, qd) and computed torque of every robot in one call (hri_envs.sim).
 
 The recursion of the numpy reference ``hri_envs.dynamics`` (recursive Newton-Euler in
 link coordinates; column j of M is the joint forces of qdd = e_j with no velocity and
 no gravity), written as loops over robots, bodies and coordinates: the reference's
 small-array numpy calls cost far more than its arithmetic. In the columns of M the
-bodies below joint j do not move, so their terms, exact zeros in the reference, are
-skipped, and so are those of the angular velocity, zero at rest. The tests hold this kernel to the reference and both to PyBullet (~1e-12).
-Compiled on first use (numba, cache=True).
+bodies below joint j do not move and the angular velocity is zero, so their terms,
+exact zeros in the reference, are skipped. The tests hold this kernel to the reference
+and both to PyBullet (~1e-12). Compiled on first use (numba, cache=True).
 """
 
 from __future__ import annotations
@@ -181,9 +181,10 @@ def _mass_column(rot, pos, axis, prismatic, mass, com, inertia, j, out, work):
 
 
 @njit(cache=True, nogil=True)
-def mass_and_bias(q, qd, rot0, pos0, axis, prismatic, mass, com, inertia, gravity):
+def mass_and_bias(q, qd, friction, rot0, pos0, axis, prismatic, mass, com, inertia,
+                  gravity):
     """(M (N, n, n), h (N, n)) of robots at q, qd (N, n): the chain's M(q) and
-    C(q, qd) qd + g(q) (no friction)."""
+    C(q, qd) qd + F qd + g(q), F the viscous ``friction`` (n,)."""
     n_rob, n = q.shape
     big_m = np.zeros((n_rob, n, n))
     h = np.empty((n_rob, n))
@@ -195,6 +196,8 @@ def mass_and_bias(q, qd, rot0, pos0, axis, prismatic, mass, com, inertia, gravit
     for r in range(n_rob):
         _frames(q[r], rot0, pos0, axis, prismatic, rot, pos)
         _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], rest, gravity, 0, h[r], work)
+        for j in range(n):
+            h[r, j] += friction[j] * qd[r, j]
         for j in range(n):
             _mass_column(rot, pos, axis, prismatic, mass, com, inertia, j, column, work)
             for i in range(j, n):  # M is symmetric: the rows above j from column i
@@ -228,3 +231,32 @@ def computed_torque(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismat
                 saturated[r, j] += 1
             torques[r, j] = c
             applied[r, j] = c - felt
+
+
+@njit(cache=True, nogil=True)
+def ideal_step(q, qd, qdd_ref, mass, h, tau_max, period, torques, hit, q_new, qd_new):
+    """The ideal fidelity's period (hri_envs.sim): torques = clip(M qdd_ref + h), ``hit``
+    where a torque was clipped; when none was, the exact step of qdd_ref over ``period``
+    into q_new, qd_new (q + qd T + (T^2 / 2) qdd, qd + qdd T, numpy's operations in
+    numpy's order). Returns whether a torque was clipped: the caller then solves
+    M qdd = torques - h and integrates that."""
+    n_rob, n = q.shape
+    clipped = False
+    for r in range(n_rob):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += mass[r, j, k] * qdd_ref[r, k]
+            t = s + h[r, j]
+            c = min(max(t, -tau_max[j]), tau_max[j])
+            torques[r, j] = c
+            hit[r, j] = c != t
+            clipped |= c != t
+    if clipped:
+        return True
+    half = 0.5 * period * period
+    for r in range(n_rob):
+        for j in range(n):
+            q_new[r, j] = q[r, j] + qd[r, j] * period + half * qdd_ref[r, j]
+            qd_new[r, j] = qd[r, j] + qdd_ref[r, j] * period
+    return False

@@ -75,9 +75,10 @@ except ImportError:  # pragma: no cover - numba missing: the numpy reference
     _capsule_poses = _distance_bounds_kernel = _smallest = None
 try:
     from hri_envs.dynamics_kernel import computed_torque as _computed_torque
+    from hri_envs.dynamics_kernel import ideal_step as _ideal_step
     from hri_envs.dynamics_kernel import mass_and_bias as _mass_and_bias
 except ImportError:  # pragma: no cover - numba missing: the numpy reference
-    _computed_torque = _mass_and_bias = None
+    _computed_torque = _ideal_step = _mass_and_bias = None
 
 ROBOT_URDF = "mobile_smart_six.urdf"
 ARM_JOINT_NAMES = ("base_x", "base_y", "j1", "j2", "j3", "j4", "j5", "j6")
@@ -247,7 +248,8 @@ class BulletWorld:
         self._state: tuple[np.ndarray, np.ndarray] | None = None  # (q, qd) of this state
         self._dynamics: dict[str, np.ndarray] = {}  # M, h at that state
         self._robot_pending = [False] * self.n_robots  # joints not yet sent (ideal mode)
-        self._load_poses: dict[int, tuple] = {}  # the pose each load was last sent
+        self._load_poses: dict[int, tuple] = {}  # the pose each load was last given
+        self._load_pending: dict[int, tuple] = {}  # those PyBullet has not been sent
         if self.gui:
             global _gui_world
             _gui_world = weakref.ref(self)
@@ -429,14 +431,13 @@ class BulletWorld:
     def _chain_dynamics(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(M, h) of the robots' rigid chain (hri_envs.dynamics), the friction F qd in h."""
         c = self._chain
-        if _mass_and_bias is not None:
-            mass, h = _mass_and_bias(np.ascontiguousarray(q), np.ascontiguousarray(qd), c.rot,
-                                     c.pos, c.axis, c.prismatic, c.mass, c.com, c.inertia,
-                                     GRAVITY)
-        else:  # pragma: no cover - numba missing
+        if _mass_and_bias is None:  # pragma: no cover - numba missing: the reference
             mass = np.array([chain_mass_matrix(c, qi) for qi in q])
             h = np.array([chain_bias(c, qi, qdi) for qi, qdi in zip(q, qd, strict=True)])
-        return mass, h + self.friction * qd
+            return mass, h + self.friction * qd
+        return _mass_and_bias(np.ascontiguousarray(q), np.ascontiguousarray(qd), self.friction,
+                              c.rot, c.pos, c.axis, c.prismatic, c.mass, c.com, c.inertia,
+                              GRAVITY)
 
     def run_inner_loop(self, qdd_ref: np.ndarray, n_steps: int) -> InnerLoopReport:
         """Track ``qdd_ref`` (N, 8) for ``n_steps`` physics steps with computed torque.
@@ -500,15 +501,24 @@ class BulletWorld:
         # the paper loop's first torque, M qdd_ref + h, from the state's M(q), h(q, qd)
         # (the env asks for them every tick anyway: the shield's state, the SSM metric)
         mass, h = self.current_dynamics()
-        tau = np.matmul(mass, qdd_ref[..., None])[..., 0] + h
-        clipped = np.minimum(np.maximum(tau, -self.tau_max), self.tau_max)
-        hit = clipped != tau
-        qdd = qdd_ref
-        if hit.any():  # the acceleration the clipped torques give: M qdd = tau - h
-            qdd = np.linalg.solve(mass, (clipped - h)[..., None])[..., 0]
         period = n_steps * self.dt
-        q_new = q + qd * period + (0.5 * period * period) * qdd
-        qd_new = qd + qdd * period
+        shape = q.shape
+        torques, hit = np.empty(shape), np.empty(shape, dtype=np.bool_)
+        q_new, qd_new = np.empty(shape), np.empty(shape)
+        if _ideal_step is not None:
+            clipped = _ideal_step(q, qd, np.ascontiguousarray(qdd_ref), mass, h, self.tau_max,
+                                  period, torques, hit, q_new, qd_new)
+        else:  # pragma: no cover - numba missing: the reference
+            tau = np.matmul(mass, qdd_ref[..., None])[..., 0] + h
+            torques[:] = np.minimum(np.maximum(tau, -self.tau_max), self.tau_max)
+            hit[:] = torques != tau
+            clipped = True  # integrated below
+        qdd = qdd_ref.copy()
+        if clipped:
+            if hit.any():  # the acceleration the clipped torques give: M qdd = tau - h
+                qdd = np.linalg.solve(mass, (torques - h)[..., None])[..., 0]
+            q_new = q + qd * period + (0.5 * period * period) * qdd
+            qd_new = qd + qdd * period
         self._dynamics = {}
         self._state = (q_new, qd_new)
         # PyBullet learns the new joints when a distance query reads a robot (the
@@ -516,8 +526,8 @@ class BulletWorld:
         self._robot_pending = [True] * self.n_robots
         if self.gui:
             self.sync_robots()
-        return InnerLoopReport(torques=clipped, saturated=hit.astype(int) * n_steps,
-                               qdd_measured=qdd.copy())
+        return InnerLoopReport(torques=torques, saturated=hit.astype(int) * n_steps,
+                               qdd_measured=qdd)
 
     # ------------------------------------------------------------------ human and load
     def set_human_points(self, points: np.ndarray) -> None:
@@ -578,13 +588,25 @@ class BulletWorld:
     def set_load_pose(
         self, index: int, position: np.ndarray, quaternion: Sequence[float] = (0, 0, 0, 1)
     ) -> None:
-        """Place load ``index``; loads are kinematic: their weight is not simulated."""
+        """Place load ``index``; loads are kinematic: their weight is not simulated.
+
+        A load has no collision shape, so only a rendering (or a copy) reads its pose:
+        PyBullet is told then (or at once in GUI mode).
+        """
         pose = (tuple(np.asarray(position, dtype=float).tolist()), tuple(quaternion))
         if self._load_poses.get(index) == pose:  # a load at rest: nothing to send
             return
-        pybullet.resetBasePositionAndOrientation(self.loads[index], pose[0], pose[1],
-                                                 physicsClientId=self._cid)
         self._load_poses[index] = pose
+        self._load_pending[index] = pose
+        if self.gui:
+            self._sync_loads()
+
+    def _sync_loads(self) -> None:
+        """Send the loads' pending poses to PyBullet (see set_load_pose)."""
+        for index, (position, quaternion) in self._load_pending.items():
+            pybullet.resetBasePositionAndOrientation(self.loads[index], position, quaternion,
+                                                     physicsClientId=self._cid)
+        self._load_pending.clear()
 
     def min_human_robot_distance(
         self, robots: Sequence[int] | None = None, *,
@@ -722,6 +744,7 @@ class BulletWorld:
         """An RGB image (H, W, 3) uint8 from a fixed camera, headless."""
         self.sync_human()
         self.sync_robots()
+        self._sync_loads()
         bc = self._bc
         view = bc.computeViewMatrixFromYawPitchRoll(
             camera.target, camera.distance, camera.yaw, camera.pitch, 0.0, 2
@@ -749,7 +772,8 @@ class BulletWorld:
         """The PyBullet physics client id (see :func:`is_connected`).
 
         Poses are sent to PyBullet when a query of this class reads them: call
-        ``sync_human()`` and ``sync_robots()`` before querying the client directly.
+        ``sync_human()`` and ``sync_robots()`` before querying the client directly
+        (the loads, which only a rendering sees, are sent by ``render``).
         """
         return self._bc._client
 
@@ -771,6 +795,7 @@ class BulletWorld:
         state: dict[str, Any] = {"config": self._config, "closed": self._closed}
         if not self._closed:
             self.sync_human()
+            self._sync_loads()
             state["joints"] = self.joint_state()
             state["poses"] = [
                 self._bc.getBasePositionAndOrientation(b) for b in (*self.human_bones, *self.loads)

@@ -57,7 +57,7 @@ def test_the_kernel_is_the_reference_for_every_robot_at_once():
     states = list(_states(12, seed=1))
     q = np.array([s[0] for s in states])
     qd = np.array([s[1] for s in states])
-    mass, h = mass_and_bias(q, qd, *KERNEL_ARGS)
+    mass, h = mass_and_bias(q, qd, np.zeros(8), *KERNEL_ARGS)
     for k in range(len(states)):
         _close(mass[k], mass_matrix(CHAIN, q[k]))
         _close(h[k], bias(CHAIN, q[k], qd[k]))

@@ -465,11 +465,29 @@ def test_ideal_robots_sent_lazily_give_the_eager_distance():
         core.close()
 
 
+def test_a_load_pose_reaches_pybullet_when_rendered_or_copied(world):
+    """Loads have no collision shape: set_load_pose keeps the pose until a rendering or a
+    copy reads it. Control: PyBullet still holds the old pose before that."""
+    load = world.loads[0]
+    before, _ = world._bc.getBasePositionAndOrientation(load)
+    world.set_load_pose(0, np.array([1.0, -2.0, 0.75]))
+    assert world._bc.getBasePositionAndOrientation(load)[0] == before
+    twin = copy.deepcopy(world)
+    try:
+        np.testing.assert_allclose(twin._bc.getBasePositionAndOrientation(twin.loads[0])[0],
+                                   [1.0, -2.0, 0.75])
+    finally:
+        twin.close()
+    world.set_load_pose(0, np.array([3.0, 1.0, 0.5]))
+    world.render(CameraSpec(width=32, height=24))
+    np.testing.assert_allclose(world._bc.getBasePositionAndOrientation(load)[0], [3.0, 1.0, 0.5])
+
+
 # ---------------------------------------------------------------- fidelity
 def test_ideal_fidelity_integrates_the_clipped_computed_torque_exactly():
     """fidelity='ideal': one exact step of the acceleration M^-1 (clip(tau) - h), tau the
     computed torque M qdd + h of the state's M and h (the paper loop's first step's
-    inverse dynamics, to rounding)."""
+    inverse dynamics, to rounding; the integration to the last bit)."""
     world = new_world(fidelity="ideal")
     try:
         q0, qd0 = sinusoid_start()
@@ -484,7 +502,9 @@ def test_ideal_fidelity_integrates_the_clipped_computed_torque_exactly():
             np.testing.assert_allclose(tau, world.inverse_dynamics(q, qd, qdd_ref),
                                        rtol=TAU_RTOL, atol=1e-9)
             clipped = np.clip(tau, -TAU_MAX, TAU_MAX)
-            np.testing.assert_array_equal(report.torques, clipped)
+            # the kernel sums M qdd in its own order: to rounding, and never beyond a limit
+            np.testing.assert_allclose(report.torques, clipped, rtol=1e-14, atol=1e-11)
+            assert (np.abs(report.torques) <= TAU_MAX).all()
             qdd = report.qdd_measured
             np.testing.assert_allclose(np.einsum("nij,nj->ni", mass, qdd) + h, clipped,
                                        rtol=TAU_RTOL, atol=1e-9)
