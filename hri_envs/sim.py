@@ -91,13 +91,19 @@ HUMAN_RGBA = (0.95, 0.55, 0.2, 1.0)
 # Where bodies wait when not in the scene (below the floor, far from every query).
 HIDDEN_POSITION = (0.0, 0.0, -50.0)
 # Slack (m) of the lower bound on a (bone, link) distance that prunes the distance
-# queries: Bullet's collision margins and the rounding of the link frames (the largest
-# shortfall of a query below the bound's geometry measured over random contacts is
-# ~1e-3 m; tests/hri_envs/test_sim.py checks the pruned value against every query).
-DISTANCE_BOUND_SLACK = 0.05
+# queries: Bullet's collision margins and the rounding of the link frames. The largest
+# shortfall of a query below the bound's geometry, over 8000 random near-contact
+# configurations (520k pairs, 48k of them within 0.1 m), is 1.0e-3 m, Bullet's 1 mm
+# margin on the cylinders and the elbow's box; tests/hri_envs/test_sim.py checks every
+# bound against its query and the pruned value against every query.
+DISTANCE_BOUND_SLACK = 0.01
 # The pruned distance query sorts only this many of the smallest bounds first (it
-# typically stops after ~6 queries); the rest are sorted if it ever gets that far.
+# typically stops after one or two queries); the rest are sorted if it gets that far.
 FIRST_BOUNDS = 16
+# Alternating projections (the box's point nearest the bone's, then back) behind the
+# nearest-axis part of those bounds: two put it within a few mm of the exact distance
+# in the typical case, the human a metre or more away.
+NEAREST_AXIS_ROUNDS = 2
 # "paper": computed torque at physics_hz; "ideal": ideal actuators (module docstring).
 FIDELITIES = ("paper", "ideal")
 
@@ -690,7 +696,7 @@ class BulletWorld:
             return _distance_bounds_kernel(
                 np.ascontiguousarray(link_pos), np.ascontiguousarray(link_rot), frame, centre,
                 axis, half, radius, box_axes, box_half, mid, bone_axis, self._bone_half,
-                self._bone_radius, slack)
+                self._bone_radius, slack, NEAREST_AXIS_ROUNDS)
         return self._distance_bounds_numpy(link_pos, link_rot, slack)
 
     def _distance_bounds_numpy(self, link_pos: np.ndarray, link_rot: np.ndarray,
@@ -737,6 +743,29 @@ class BulletWorld:
         lo, hi = along.min(axis=-2), along.max(axis=-2)
         box_gap = np.maximum(lo - box_half, -box_half - hi).max(axis=-1)
         bound = np.maximum(bound, box_gap)
+        # the axis through the nearest points that alternating projections find
+        centre = (p2 + 0.5 * d2)[..., None, :]  # (1, N, K, 1, 3)
+        axes_t = np.swapaxes(world_axes, -1, -2)[None]  # rows: the box axes
+
+        def on_segment(x):
+            t = np.clip(dot(x - p1, d1) / np.where(a > 1e-18, a, np.inf), 0.0, 1.0)
+            return p1 + t[..., None] * d1
+
+        y = on_segment(centre[..., 0, :])
+        for _ in range(NEAREST_AXIS_ROUNDS):
+            along = np.clip(np.einsum("bnkca,bnka->bnkc", axes_t, y - centre[..., 0, :]),
+                            -box_half, box_half)
+            x = centre[..., 0, :] + np.einsum("bnkc,bnkca->bnka", along, axes_t)
+            y = on_segment(x)
+        n = y - x
+        norm = np.linalg.norm(n, axis=-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            n = n / norm[..., None]
+        support = (box_half * np.abs(np.einsum("bnka,bnkca->bnkc", n, axes_t))).sum(axis=-1)
+        ends = np.einsum("bnkea,bnka->bnke", np.stack([p1, p1 + d1], axis=-2)
+                         - centre, n)
+        nearest_gap = np.where(norm > 1e-12, ends.min(axis=-1) - support, -np.inf)
+        bound = np.maximum(bound, nearest_gap)
         return bound - (self._bone_radius[:, None, None] + slack)
 
     # ------------------------------------------------------------------ rendering

@@ -102,13 +102,51 @@ def segment_distance(p1x, p1y, p1z, d1x, d1y, d1z, p2x, p2y, p2z, d2x, d2y, d2z)
 
 
 @njit(cache=True, nogil=True)
+def _nearest_axis_gap(p1x, p1y, p1z, d1x, d1y, d1z, c, axes, e, rounds):
+    """The segment's gap to the box (centre c, unit axes[a], half extents e) along the
+    axis through the nearest points that ``rounds`` alternating projections find (-inf
+    when they meet). Any unit axis n bounds the distance from below, min n.y - max n.x
+    over the segment's y and the box's x, and this one is the exact distance once the
+    projections have converged: tight off the box's faces too."""
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    inv = 1.0 / a if a > 1e-18 else 0.0
+    # the segment's point nearest the centre
+    t = min(max(((c[0] - p1x) * d1x + (c[1] - p1y) * d1y + (c[2] - p1z) * d1z) * inv, 0.0),
+            1.0)
+    yx, yy, yz = p1x + t * d1x, p1y + t * d1y, p1z + t * d1z
+    xx, xy, xz = c[0], c[1], c[2]
+    for _ in range(rounds):
+        xx, xy, xz = c[0], c[1], c[2]  # the box's point nearest y
+        for k in range(3):
+            ux, uy, uz = axes[k, 0], axes[k, 1], axes[k, 2]
+            along = (yx - c[0]) * ux + (yy - c[1]) * uy + (yz - c[2]) * uz
+            along = min(max(along, -e[k]), e[k])
+            xx, xy, xz = xx + along * ux, xy + along * uy, xz + along * uz
+        t = min(max(((xx - p1x) * d1x + (xy - p1y) * d1y + (xz - p1z) * d1z) * inv, 0.0),
+                1.0)  # the segment's point nearest x
+        yx, yy, yz = p1x + t * d1x, p1y + t * d1y, p1z + t * d1z
+    nx, ny, nz = yx - xx, yy - xy, yz - xz
+    norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if norm <= 1e-12:
+        return -math.inf
+    nx, ny, nz = nx / norm, ny / norm, nz / norm
+    support = 0.0
+    for k in range(3):
+        support += e[k] * abs(nx * axes[k, 0] + ny * axes[k, 1] + nz * axes[k, 2])
+    t0 = (p1x - c[0]) * nx + (p1y - c[1]) * ny + (p1z - c[2]) * nz
+    t1 = t0 + (d1x * nx + d1y * ny + d1z * nz)
+    return min(t0, t1) - support
+
+
+@njit(cache=True, nogil=True)
 def distance_bounds(link_pos, link_rot, frame, centre, axis, half, radius, box_axes,
-                    box_half, mid, bone_axis, bone_half, bone_radius, slack):
+                    box_half, mid, bone_axis, bone_half, bone_radius, slack, rounds):
     """Lower bounds (B, R, K) on the (bone, robot link) surface distances: the largest of
     the distance between the capsule's axis and the axis of a capsule that holds the
     link's collision primitive less its radius, the distance to the primitive's bounding
     sphere less its radius, and the gap along any of the axes of the box that holds it,
-    less the bone's radius and the slack."""
+    or along the axis through the nearest points of the bone's axis and that box
+    (_nearest_axis_gap), less the bone's radius and the slack."""
     n_b, n_r, n_k = mid.shape[0], link_pos.shape[0], frame.shape[0]
     out = np.empty((n_b, n_r, n_k))
     start = np.empty((n_r, n_k, 3))  # the link capsules' axes: start + (0..1) * span
@@ -158,5 +196,8 @@ def distance_bounds(link_pos, link_rot, frame, centre, axis, half, radius, box_a
                     t1 = (ex + d1x) * ux + (ey + d1y) * uy + (ez + d1z) * uz
                     e = box_half[k, a]
                     bound = max(bound, min(t0, t1) - e, -e - max(t0, t1))
+                bound = max(bound, _nearest_axis_gap(p1x, p1y, p1z, d1x, d1y, d1z,
+                                                     centres[r, k], axes[r, k], box_half[k],
+                                                     rounds))
                 out[b, r, k] = bound - (bone_radius[b] + slack)
     return out

@@ -636,6 +636,36 @@ def test_the_compiled_smallest_bounds_are_a_stable_sorts_first(size: int) -> Non
             np.testing.assert_array_equal(val, x[idx])
 
 
+@pytest.mark.parametrize("start, end", [
+    ((3.0, 3.0, 1.0), (3.1, 3.2, 1.3)),     # off a corner: the axis gaps are loose
+    ((0.2, -2.0, 0.1), (1.4, -1.1, 0.9)),   # beside an edge
+    ((-0.3, 0.1, 2.0), (0.4, -0.2, 2.5)),   # over a face
+])
+def test_the_nearest_axis_bound_is_the_exact_box_distance(start, end):
+    """The alternating projections put the nearest-axis gap on the exact distance from a
+    segment to a box, from below (brute force over 20001 points of the segment, each
+    one's exact distance to the box); control: the box-axis gaps alone fall short off
+    the corner."""
+    from hri_envs.sim import NEAREST_AXIS_ROUNDS
+    from hri_envs.sim_kernels import _nearest_axis_gap
+
+    half = np.array([0.5, 0.4, 0.225])
+    axes = np.linalg.qr(np.random.default_rng(0).normal(size=(3, 3)))[0]  # rows: axes
+    centre = np.array([0.1, -0.2, 0.3])
+    p, q = centre + np.array(start) @ axes, centre + np.array(end) @ axes
+    d = q - p
+    ts = np.linspace(0.0, 1.0, 20001)[:, None]
+    local = (p + ts * d - centre) @ axes.T
+    exact = np.linalg.norm(np.maximum(np.abs(local) - half, 0.0), axis=1).min()
+    gap = _nearest_axis_gap(*p, *d, centre, axes, half, NEAREST_AXIS_ROUNDS)
+    assert gap <= exact + 1e-12
+    assert gap > exact - 1e-6  # (the brute force samples the segment every 2e-5 m)
+    ends = np.stack([p, q]) @ axes.T - centre @ axes.T
+    axis_gaps = np.maximum(ends.min(axis=0) - half, -half - ends.max(axis=0)).max()
+    if start[0] == 3.0:
+        assert axis_gaps < exact - 1.0
+
+
 def test_every_bound_is_below_its_pairs_true_distance():
     """Each (bone, robot link) bound, the box axes' gaps included, is at most the distance
     PyBullet reports for that pair; the box's gap is what makes it tight beside a face
@@ -666,7 +696,7 @@ def test_every_bound_is_below_its_pairs_true_distance():
                         assert bound[b, r, k] <= d
                         shortfall = max(shortfall, bound[b, r, k] + DISTANCE_BOUND_SLACK - d)
         assert tighter > 100
-        assert shortfall < 0.01  # the slack covers Bullet's margins several times over
+        assert shortfall < 0.2 * DISTANCE_BOUND_SLACK  # the slack covers Bullet's margins
     finally:
         core.close()
 
