@@ -71,8 +71,9 @@ try:  # compiled per-tick geometry (numba is a runtime dependency; numpy is the 
     from hri_envs.sim_kernels import capsule_poses as _capsule_poses
     from hri_envs.sim_kernels import distance_bounds as _distance_bounds_kernel
     from hri_envs.sim_kernels import smallest as _smallest
+    from hri_envs.sim_kernels import tighten as _tighten
 except ImportError:  # pragma: no cover - numba missing: the numpy reference
-    _capsule_poses = _distance_bounds_kernel = _smallest = None
+    _capsule_poses = _distance_bounds_kernel = _smallest = _tighten = None
 try:
     from hri_envs.dynamics_kernel import computed_torque as _computed_torque
     from hri_envs.dynamics_kernel import ideal_step as _ideal_step
@@ -628,7 +629,8 @@ class BulletWorld:
         value costs a few (bone, link) queries instead of every (bone, robot) one: a
         pair's distance is at least that between the capsule's axis and the axis of a
         capsule holding the link's collision primitive (or its bounding sphere), or the
-        gap along an axis of the box holding the primitive, less the bone's radius and
+        gap along an axis of the box holding the primitive or along the axis through
+        the nearest points of bone and box, less the bone's radius and
         DISTANCE_BOUND_SLACK, so the pairs are queried in the order of that bound until
         the bound passes the best distance found (a link query returns the very number
         of the whole-body query).
@@ -658,9 +660,14 @@ class BulletWorld:
                 (bone, self.human_bones[bone], r, self.robots[r], link)
                 for bone in range(len(self.human_bones)) for r in rows for link in links]
         if _smallest is not None and flat.size > FIRST_BOUNDS:
-            idx, val = _smallest(flat, FIRST_BOUNDS)
-            best, done = self._closest_in_order(zip(idx.tolist(), val.tolist()), pairs, np.inf)
-            if not done:  # the smallest bounds were all below the best: the rest, in order
+            # the smallest bounds, tightened by the nearest axis (only these need it),
+            # then, if the best is not yet below every other bound, the rest in order
+            idx, val = _smallest(flat, FIRST_BOUNDS + 1)
+            best, _ = self._closest_in_order(
+                zip(*(a.tolist() for a in self._tightened(idx[:FIRST_BOUNDS],
+                                                           val[:FIRST_BOUNDS], link_pos,
+                                                           link_rot))), pairs, np.inf)
+            if val[FIRST_BOUNDS] < best:
                 best, _ = self._closest_in_order(
                     islice(_by_bound(flat), FIRST_BOUNDS, None), pairs, best)
         else:
@@ -689,19 +696,34 @@ class BulletWorld:
 
     def _distance_bounds(self, link_pos: np.ndarray, link_rot: np.ndarray,
                          slack: float = DISTANCE_BOUND_SLACK) -> np.ndarray:
-        """Lower bounds (bones, robots, links) on the (bone, link) surface distances."""
+        """Lower bounds (bones, robots, links) on the (bone, link) surface distances: the
+        compiled ones without the nearest axis (``_tightened`` adds it where it counts),
+        or the numpy reference with it."""
         _, frame, centre, axis, half, radius, box_axes, box_half = self._hulls
         mid, bone_axis = self._bone_axes
         if _distance_bounds_kernel is not None:
             return _distance_bounds_kernel(
                 np.ascontiguousarray(link_pos), np.ascontiguousarray(link_rot), frame, centre,
                 axis, half, radius, box_axes, box_half, mid, bone_axis, self._bone_half,
-                self._bone_radius, slack, NEAREST_AXIS_ROUNDS)
+                self._bone_radius, slack)
         return self._distance_bounds_numpy(link_pos, link_rot, slack)
 
+    def _tightened(self, flat: np.ndarray, low: np.ndarray, link_pos: np.ndarray,
+                   link_rot: np.ndarray, slack: float = DISTANCE_BOUND_SLACK):
+        """(pairs, bounds) of the flat pair indices ``flat`` with bounds ``low``, each bound
+        raised to the nearest axis's, in nondecreasing order (sim_kernels.tighten)."""
+        _, frame, centre, _, _, _, box_axes, box_half = self._hulls
+        mid, bone_axis = self._bone_axes
+        return _tighten(flat, low, np.ascontiguousarray(link_pos),
+                        np.ascontiguousarray(link_rot), frame, centre, box_axes, box_half, mid,
+                        bone_axis, self._bone_half, self._bone_radius, slack,
+                        NEAREST_AXIS_ROUNDS)
+
     def _distance_bounds_numpy(self, link_pos: np.ndarray, link_rot: np.ndarray,
-                               slack: float = DISTANCE_BOUND_SLACK) -> np.ndarray:
-        """The reference form of _distance_bounds (segment distances as arrays)."""
+                               slack: float = DISTANCE_BOUND_SLACK, *,
+                               nearest: bool = True) -> np.ndarray:
+        """The reference form of the bounds (segment distances as arrays), with the
+        nearest axis's term unless ``nearest=False`` (the compiled all-pairs form)."""
         _, frame, centre, axis, half, radius, box_axes, box_half = self._hulls
         rot = link_rot[:, frame]
         w = np.einsum("nkab,kb->nka", rot, axis) * half[:, None]
@@ -743,6 +765,8 @@ class BulletWorld:
         lo, hi = along.min(axis=-2), along.max(axis=-2)
         box_gap = np.maximum(lo - box_half, -box_half - hi).max(axis=-1)
         bound = np.maximum(bound, box_gap)
+        if not nearest:
+            return bound - (self._bone_radius[:, None, None] + slack)
         # the axis through the nearest points that alternating projections find
         centre = (p2 + 0.5 * d2)[..., None, :]  # (1, N, K, 1, 3)
         axes_t = np.swapaxes(world_axes, -1, -2)[None]  # rows: the box axes

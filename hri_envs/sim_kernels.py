@@ -140,13 +140,12 @@ def _nearest_axis_gap(p1x, p1y, p1z, d1x, d1y, d1z, c, axes, e, rounds):
 
 @njit(cache=True, nogil=True)
 def distance_bounds(link_pos, link_rot, frame, centre, axis, half, radius, box_axes,
-                    box_half, mid, bone_axis, bone_half, bone_radius, slack, rounds):
+                    box_half, mid, bone_axis, bone_half, bone_radius, slack):
     """Lower bounds (B, R, K) on the (bone, robot link) surface distances: the largest of
     the distance between the capsule's axis and the axis of a capsule that holds the
     link's collision primitive less its radius, the distance to the primitive's bounding
     sphere less its radius, and the gap along any of the axes of the box that holds it,
-    or along the axis through the nearest points of the bone's axis and that box
-    (_nearest_axis_gap), less the bone's radius and the slack."""
+    less the bone's radius and the slack (``nearest_axis_bounds`` tightens chosen ones)."""
     n_b, n_r, n_k = mid.shape[0], link_pos.shape[0], frame.shape[0]
     out = np.empty((n_b, n_r, n_k))
     start = np.empty((n_r, n_k, 3))  # the link capsules' axes: start + (0..1) * span
@@ -196,8 +195,49 @@ def distance_bounds(link_pos, link_rot, frame, centre, axis, half, radius, box_a
                     t1 = (ex + d1x) * ux + (ey + d1y) * uy + (ez + d1z) * uz
                     e = box_half[k, a]
                     bound = max(bound, min(t0, t1) - e, -e - max(t0, t1))
-                bound = max(bound, _nearest_axis_gap(p1x, p1y, p1z, d1x, d1y, d1z,
-                                                     centres[r, k], axes[r, k], box_half[k],
-                                                     rounds))
                 out[b, r, k] = bound - (bone_radius[b] + slack)
     return out
+
+
+@njit(cache=True, nogil=True)
+def tighten(flat, low, link_pos, link_rot, frame, centre, box_axes, box_half, mid, bone_axis,
+            bone_half, bone_radius, slack, rounds):
+    """The pairs ``flat`` (indices into distance_bounds' (bone, robot, link) array) with
+    their bounds ``low`` tightened: each raised to the bone's gap to the box holding the
+    link's primitive along the axis through their nearest points (_nearest_axis_gap)
+    less the bone's radius and the slack, another lower bound on the pair's distance,
+    exact off the box's corners and edges too. Returned as (pairs, bounds) in
+    nondecreasing order of the tightened bound (stable)."""
+    n_r, n_k = link_pos.shape[0], frame.shape[0]
+    n = flat.shape[0]
+    order = np.empty(n, dtype=np.int64)
+    tight = np.empty(n)
+    c = np.empty(3)
+    axes = np.empty((3, 3))
+    for i in range(n):
+        b, rest = divmod(flat[i], n_r * n_k)
+        r, k = divmod(rest, n_k)
+        f = frame[k]
+        for a in range(3):
+            c[a] = link_pos[r, f, a] + (link_rot[r, f, a, 0] * centre[k, 0]
+                                        + link_rot[r, f, a, 1] * centre[k, 1]
+                                        + link_rot[r, f, a, 2] * centre[k, 2])
+            for e in range(3):  # row e: the box's axis e in the world
+                axes[e, a] = (link_rot[r, f, a, 0] * box_axes[k, 0, e]
+                              + link_rot[r, f, a, 1] * box_axes[k, 1, e]
+                              + link_rot[r, f, a, 2] * box_axes[k, 2, e])
+        hb = bone_half[b]
+        gap = _nearest_axis_gap(
+            mid[b, 0] - hb * bone_axis[b, 0], mid[b, 1] - hb * bone_axis[b, 1],
+            mid[b, 2] - hb * bone_axis[b, 2], 2.0 * hb * bone_axis[b, 0],
+            2.0 * hb * bone_axis[b, 1], 2.0 * hb * bone_axis[b, 2], c, axes, box_half[k],
+            rounds)
+        value = max(low[i], gap - (bone_radius[b] + slack))
+        j = i  # insertion: after every equal one (stable)
+        while j > 0 and tight[j - 1] > value:
+            tight[j] = tight[j - 1]
+            order[j] = order[j - 1]
+            j -= 1
+        tight[j] = value
+        order[j] = flat[i]
+    return order, tight

@@ -562,6 +562,7 @@ def test_compiled_capsule_poses_and_bounds_match_numpy():
     from hri_envs.sim_kernels import capsule_poses
 
     core = TransportCore()
+    raised = 0
     try:
         core.reset(np.random.default_rng(0))
         sim, rng = core.sim, np.random.default_rng(2)
@@ -575,11 +576,20 @@ def test_compiled_capsule_poses_and_bounds_match_numpy():
                 np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
             sim.set_human_points(points)
             kin = forward_kinematics(core.q0 + rng.normal(0.0, 0.5, core.q0.shape))
-            np.testing.assert_allclose(sim._distance_bounds(kin.link_pos, kin.link_rot),
-                                       sim._distance_bounds_numpy(kin.link_pos, kin.link_rot),
-                                       rtol=0, atol=1e-13)
+            cheap = sim._distance_bounds(kin.link_pos, kin.link_rot)
+            np.testing.assert_allclose(
+                cheap, sim._distance_bounds_numpy(kin.link_pos, kin.link_rot, nearest=False),
+                rtol=0, atol=1e-13)
+            # every pair tightened by the nearest axis: the full reference, in order
+            pairs, tight = sim._tightened(np.arange(cheap.size), cheap.ravel(), kin.link_pos,
+                                          kin.link_rot)
+            full = sim._distance_bounds_numpy(kin.link_pos, kin.link_rot).ravel()
+            np.testing.assert_allclose(tight, full[pairs], rtol=0, atol=1e-13)
+            assert (np.diff(tight) >= 0).all() and sorted(pairs) == list(range(cheap.size))
+            raised += int((full > cheap.ravel() + 1e-9).sum())
     finally:
         core.close()
+    assert raised > 1000  # the nearest axis is tighter than the other terms for many pairs
 
 
 def test_capsules_posed_lazily_match_an_eager_placement() -> None:
