@@ -166,7 +166,7 @@ def _joint_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * s + (1.0 - np.cos(angle)) * (s @ s)
 
 
-def _rpy(rpy) -> np.ndarray:
+def rpy_matrix(rpy) -> np.ndarray:
     """URDF origin rotation Rz(yaw) Ry(pitch) Rx(roll)."""
     (cr, sr), (cp, sp), (cy, sy) = ((np.cos(a), np.sin(a)) for a in rpy)
     return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
@@ -180,7 +180,7 @@ def _origin(element) -> tuple[np.ndarray, np.ndarray]:
         return np.eye(3), np.zeros(3)
     xyz = [float(v) for v in origin.get("xyz", "0 0 0").split()]
     rpy = [float(v) for v in origin.get("rpy", "0 0 0").split()]
-    return _rpy(rpy), np.array(xyz)
+    return rpy_matrix(rpy), np.array(xyz)
 
 
 def _inertial(link) -> tuple[float, np.ndarray, np.ndarray]:

@@ -47,6 +47,34 @@ def _frames(q, rot0, pos0, axis, prismatic, rot, pos):
             pos[k, i] = pos0[k, i]
 
 
+@njit(cache=True, nogil=True, inline="always")  # as a call it costs M(q) ~2 us more
+def _backward(rot, pos, axis, prismatic, com, f_body, t_body, first, out, f, t, g, w):
+    """The inward pass of _rne from the tip to body ``first``: each body's force f and
+    moment t about its origin (its own and its children's), and out[k] the joint's
+    share of them; f, t start at zero; g, w are scratch."""
+    n = rot.shape[0]
+    for k in range(n - 1, first - 1, -1):
+        if k + 1 < n:
+            for i in range(3):  # the child's force and moment in this frame
+                g[i] = rot[k + 1, i, 0] * f[0] + rot[k + 1, i, 1] * f[1] + rot[k + 1, i, 2] * f[2]
+                w[i] = rot[k + 1, i, 0] * t[0] + rot[k + 1, i, 1] * t[1] + rot[k + 1, i, 2] * t[2]
+            p0, p1, p2 = pos[k + 1, 0], pos[k + 1, 1], pos[k + 1, 2]
+            t[0] = w[0] + (p1 * g[2] - p2 * g[1])
+            t[1] = w[1] + (p2 * g[0] - p0 * g[2])
+            t[2] = w[2] + (p0 * g[1] - p1 * g[0])
+            f[0], f[1], f[2] = g[0], g[1], g[2]
+        c0, c1, c2 = com[k, 0], com[k, 1], com[k, 2]
+        b0, b1, b2 = f_body[k, 0], f_body[k, 1], f_body[k, 2]
+        t[0] = (t[0] + t_body[k, 0]) + (c1 * b2 - c2 * b1)
+        t[1] = (t[1] + t_body[k, 1]) + (c2 * b0 - c0 * b2)
+        t[2] = (t[2] + t_body[k, 2]) + (c0 * b1 - c1 * b0)
+        f[0], f[1], f[2] = f[0] + b0, f[1] + b1, f[2] + b2
+        if prismatic[k]:
+            out[k] = f[0] * axis[k, 0] + f[1] * axis[k, 1] + f[2] * axis[k, 2]
+        else:
+            out[k] = t[0] * axis[k, 0] + t[1] * axis[k, 1] + t[2] * axis[k, 2]
+
+
 @njit(cache=True, nogil=True)
 def _rne(rot, pos, axis, prismatic, mass, com, inertia, qd, qdd, gravity, first, out, work):
     """out[k] (k >= first) = joint forces of (qd, qdd) under ``gravity``; the bodies
@@ -104,26 +132,7 @@ def _rne(rot, pos, axis, prismatic, mass, com, inertia, qd, qdd, gravity, first,
         t_body[k, 0] = ia0 + (om[1] * iw2 - om[2] * iw1)
         t_body[k, 1] = ia1 + (om[2] * iw0 - om[0] * iw2)
         t_body[k, 2] = ia2 + (om[0] * iw1 - om[1] * iw0)
-    for k in range(n - 1, first - 1, -1):
-        if k + 1 < n:
-            for i in range(3):  # the child's force and moment in this frame
-                g[i] = rot[k + 1, i, 0] * f[0] + rot[k + 1, i, 1] * f[1] + rot[k + 1, i, 2] * f[2]
-                w[i] = rot[k + 1, i, 0] * t[0] + rot[k + 1, i, 1] * t[1] + rot[k + 1, i, 2] * t[2]
-            p0, p1, p2 = pos[k + 1, 0], pos[k + 1, 1], pos[k + 1, 2]
-            t[0] = w[0] + (p1 * g[2] - p2 * g[1])
-            t[1] = w[1] + (p2 * g[0] - p0 * g[2])
-            t[2] = w[2] + (p0 * g[1] - p1 * g[0])
-            f[0], f[1], f[2] = g[0], g[1], g[2]
-        c0, c1, c2 = com[k, 0], com[k, 1], com[k, 2]
-        b0, b1, b2 = f_body[k, 0], f_body[k, 1], f_body[k, 2]
-        t[0] = (t[0] + t_body[k, 0]) + (c1 * b2 - c2 * b1)
-        t[1] = (t[1] + t_body[k, 1]) + (c2 * b0 - c0 * b2)
-        t[2] = (t[2] + t_body[k, 2]) + (c0 * b1 - c1 * b0)
-        f[0], f[1], f[2] = f[0] + b0, f[1] + b1, f[2] + b2
-        if prismatic[k]:
-            out[k] = f[0] * axis[k, 0] + f[1] * axis[k, 1] + f[2] * axis[k, 2]
-        else:
-            out[k] = t[0] * axis[k, 0] + t[1] * axis[k, 1] + t[2] * axis[k, 2]
+    _backward(rot, pos, axis, prismatic, com, f_body, t_body, first, out, f, t, g, w)
 
 
 @njit(cache=True, nogil=True)
@@ -158,26 +167,7 @@ def _mass_column(rot, pos, axis, prismatic, mass, com, inertia, j, out, work):
         for i in range(3):
             t_body[k, i] = inertia[k, i, 0] * al[0] + inertia[k, i, 1] * al[1] \
                 + inertia[k, i, 2] * al[2]
-    for k in range(n - 1, j - 1, -1):
-        if k + 1 < n:
-            for i in range(3):
-                g[i] = rot[k + 1, i, 0] * f[0] + rot[k + 1, i, 1] * f[1] + rot[k + 1, i, 2] * f[2]
-                w[i] = rot[k + 1, i, 0] * t[0] + rot[k + 1, i, 1] * t[1] + rot[k + 1, i, 2] * t[2]
-            p0, p1, p2 = pos[k + 1, 0], pos[k + 1, 1], pos[k + 1, 2]
-            t[0] = w[0] + (p1 * g[2] - p2 * g[1])
-            t[1] = w[1] + (p2 * g[0] - p0 * g[2])
-            t[2] = w[2] + (p0 * g[1] - p1 * g[0])
-            f[0], f[1], f[2] = g[0], g[1], g[2]
-        c0, c1, c2 = com[k, 0], com[k, 1], com[k, 2]
-        b0, b1, b2 = f_body[k, 0], f_body[k, 1], f_body[k, 2]
-        t[0] = (t[0] + t_body[k, 0]) + (c1 * b2 - c2 * b1)
-        t[1] = (t[1] + t_body[k, 1]) + (c2 * b0 - c0 * b2)
-        t[2] = (t[2] + t_body[k, 2]) + (c0 * b1 - c1 * b0)
-        f[0], f[1], f[2] = f[0] + b0, f[1] + b1, f[2] + b2
-        if prismatic[k]:
-            out[k] = f[0] * axis[k, 0] + f[1] * axis[k, 1] + f[2] * axis[k, 2]
-        else:
-            out[k] = t[0] * axis[k, 0] + t[1] * axis[k, 1] + t[2] * axis[k, 2]
+    _backward(rot, pos, axis, prismatic, com, f_body, t_body, j, out, f, t, g, w)
 
 
 @njit(cache=True, nogil=True)

@@ -2,8 +2,8 @@
 
 The capsule poses of the human's bones (centres, quaternions rotating z onto each bone,
 and the resulting axes) and the lower bounds that prune the human-robot distance
-queries, as loops: the numpy forms in hri_envs.sim (``_z_to``, ``_distance_bounds``)
-are the reference the tests hold these to. Compiled on first use (numba, cache=True).
+queries, as loops: the numpy forms in hri_envs.distance_bounds are the reference the
+tests hold these to. Compiled on first use (numba, cache=True).
 """
 
 from __future__ import annotations

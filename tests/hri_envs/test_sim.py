@@ -557,8 +557,8 @@ def test_unknown_fidelity_is_refused():
 
 
 def test_compiled_capsule_poses_and_bounds_match_numpy():
+    from hri_envs.distance_bounds import capsule_poses as _capsule_poses_numpy
     from hri_envs.kinematics import forward_kinematics
-    from hri_envs.sim import _capsule_poses_numpy
     from hri_envs.sim_kernels import capsule_poses
 
     core = TransportCore()
@@ -596,7 +596,7 @@ def test_capsules_posed_lazily_match_an_eager_placement() -> None:
     """set_human_points sends a capsule's pose only when read; after sync_human (as
     render and copies call it) PyBullet holds every capsule where an eager placement
     puts it: the pose computed from the skeleton points."""
-    from hri_envs.sim import _capsule_poses_numpy
+    from hri_envs.distance_bounds import capsule_poses as _capsule_poses_numpy
 
     core = TransportCore()
     try:
@@ -620,7 +620,7 @@ def test_capsules_posed_lazily_match_an_eager_placement() -> None:
 @pytest.mark.parametrize("size", [5, 16, 17, 450])
 def test_the_bounds_come_in_nondecreasing_order_each_once(size: int) -> None:
     """The pruned query's order (the smallest bounds sorted first, the rest later)."""
-    from hri_envs.sim import _by_bound
+    from hri_envs.distance_bounds import by_bound as _by_bound
 
     rng = np.random.default_rng(size)
     for _ in range(30):
@@ -656,7 +656,7 @@ def test_the_nearest_axis_bound_is_the_exact_box_distance(start, end):
     segment to a box, from below (brute force over 20001 points of the segment, each
     one's exact distance to the box); control: the box-axis gaps alone fall short off
     the corner."""
-    from hri_envs.sim import NEAREST_AXIS_ROUNDS
+    from hri_envs.distance_bounds import NEAREST_AXIS_ROUNDS
     from hri_envs.sim_kernels import _nearest_axis_gap
 
     half = np.array([0.5, 0.4, 0.225])
@@ -680,8 +680,9 @@ def test_every_bound_is_below_its_pairs_true_distance():
     """Each (bone, robot link) bound, the box axes' gaps included, is at most the distance
     PyBullet reports for that pair; the box's gap is what makes it tight beside a face
     (control: without the box term the bounds of the same pairs are lower)."""
+    from hri_envs.distance_bounds import DISTANCE_BOUND_SLACK
     from hri_envs.kinematics import forward_kinematics
-    from hri_envs.sim import DISTANCE_BOUND_SLACK, pybullet
+    from hri_envs.sim import pybullet
 
     core = TransportCore()
     try:
