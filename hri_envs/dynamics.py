@@ -1,19 +1,22 @@
 """Rigid-body dynamics of one robot from its URDF: M(q) and h(q, qd) without PyBullet.
 
-The ideal-actuator fidelity (hri_envs.sim, ``fidelity="ideal"``) integrates
-``M(q) qdd = tau - h(q, qd)`` itself, so the M and h it needs every control tick
-need not cost six PyBullet calls. :class:`RigidChain` reads the serial chain of the
-URDF (joint origins, axes and types; each link's mass, centre of mass and inertia,
-fixed children merged into their parent), and the recursive Newton-Euler algorithm
-(Craig, *Introduction to Robotics*, eqs. 6.45-6.53, in link coordinates) gives
+hri_envs.sim takes the robots' M(q), h(q, qd) (every control tick: the shield's state,
+the SSM metric, the ideal fidelity's step) and the paper loop's computed torque (every
+physics step) from here, for all robots in one call instead of one PyBullet call per
+robot and quantity; PyBullet still steps the paper fidelity's plant. :class:`RigidChain`
+reads the serial chain of the URDF (joint origins, axes and types; each link's mass,
+centre of mass and inertia, fixed children merged into their parent), and the
+recursive Newton-Euler algorithm (Craig, *Introduction to Robotics*, eqs. 6.45-6.53, in
+link coordinates) gives
 
     tau = M(q) qdd + C(q, qd) qd + g(q):
     h(q, qd) = RNE(q, qd, 0, g),   column j of M(q) = RNE(q, 0, e_j, 0).
 
 This module is the numpy reference; ``hri_envs.dynamics_kernel`` is the compiled
 form the env runs, held to it by the tests (and both to PyBullet's
-``calculateMassMatrix`` / ``calculateInverseDynamics``, ~1e-12 relative). Viscous
-friction ``F qd`` is not part of the chain: the caller adds it, as with PyBullet's.
+``calculateMassMatrix`` / ``calculateInverseDynamics``: ~1e-15 relative, the tests'
+bound 1e-12). Viscous friction ``F qd`` is not part of the chain: the caller adds it,
+as with PyBullet's.
 """
 
 from __future__ import annotations
