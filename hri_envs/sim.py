@@ -393,7 +393,7 @@ class BulletWorld:
         q, qd = self._check_joint_array(q, "q"), self._check_joint_array(qd, "qd")
         if self._at_state(q, qd) and "h" in self._dynamics:
             return self._dynamics["h"].copy()
-        out = self._inverse_dynamics(q, qd, np.zeros_like(qd))
+        out = self._chain_dynamics(q, qd)[1]
         if self._at_state(q, qd):
             self._dynamics["h"] = out.copy()
         return out
@@ -456,7 +456,7 @@ class BulletWorld:
         self._dynamics = {}
         self._state = self._read_state()
         qdd_measured = (self._state[1] - qd_start) / (n_steps * self.dt)
-        return InnerLoopReport(torques=torques, saturated=saturated.astype(int),
+        return InnerLoopReport(torques=torques, saturated=saturated,
                                qdd_measured=qdd_measured)
 
     def _computed_torque(self, q, qd, qdd_ref, c, torques, saturated, applied) -> None:
@@ -637,26 +637,24 @@ class BulletWorld:
             # the smallest bounds, tightened by the nearest axis (only these need it),
             # then, if the best is not yet below every other bound, the rest in order
             idx, val = _smallest(flat, FIRST_BOUNDS + 1)
-            best, _ = self._closest_in_order(
-                zip(*(a.tolist() for a in self._tightened(idx[:FIRST_BOUNDS],
-                                                           val[:FIRST_BOUNDS], link_pos,
-                                                           link_rot))), pairs, np.inf)
+            first, tight = self._tightened(idx[:FIRST_BOUNDS], val[:FIRST_BOUNDS], link_pos,
+                                           link_rot)
+            best = self._closest_in_order(zip(first.tolist(), tight.tolist()), pairs, np.inf)
             if val[FIRST_BOUNDS] < best:
-                best, _ = self._closest_in_order(
-                    islice(by_bound(flat), FIRST_BOUNDS, None), pairs, best)
+                best = self._closest_in_order(islice(by_bound(flat), FIRST_BOUNDS, None),
+                                              pairs, best)
         else:
-            best, _ = self._closest_in_order(by_bound(flat), pairs, np.inf)
+            best = self._closest_in_order(by_bound(flat), pairs, np.inf)
         return float(best)
 
-    def _closest_in_order(self, ordered, pairs, best: float) -> tuple[float, bool]:
+    def _closest_in_order(self, ordered, pairs, best: float) -> float:
         """Query the (bone, link) pairs of ``ordered`` ((flat index, bound) in
-        nondecreasing bound) until a bound reaches the best distance: (best, whether a
-        bound did)."""
+        nondecreasing bound) until a bound reaches the best distance: the best."""
         pending, closest, cid = self._bone_pending, pybullet.getClosestPoints, self._cid
         moved = self._robot_pending
         for k, lb in ordered:
             if lb >= best or lb > MAX_DISTANCE_QUERY:
-                return best, True
+                return best
             bone, body, r, robot, link = pairs[k]
             if pending[bone]:
                 self._place_bone(bone)
@@ -666,7 +664,7 @@ class BulletWorld:
                               physicsClientId=cid):
                 if pt[8] < best:
                     best = pt[8]
-        return best, False
+        return best
 
     def _distance_bounds(self, link_pos: np.ndarray, link_rot: np.ndarray,
                          slack: float = DISTANCE_BOUND_SLACK) -> np.ndarray:
