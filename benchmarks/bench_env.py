@@ -12,7 +12,9 @@ Configurations (issue #14), each driven by PaperController (the paper's policy, 
 
 Each runs plain and behind ``shields.CBFShield``, and with every ``--fidelity`` asked for
 (``paper``: 1 kHz computed-torque physics, the default; ``ideal``: the ideal-actuator
-mode, README "Performance"). The anchor is panda-gym's ``PandaReach-v3`` with random
+mode, README "Performance"); the paper fidelity with every ``--plant`` asked for
+(``chain``: the compiled plant, the default; ``bullet``: PyBullet steps every physics
+step, hri_envs.sim). The anchor is panda-gym's ``PandaReach-v3`` with random
 actions in the same run (the ``bench`` extra installs panda-gym; without it that column
 is skipped with a note). Each row times R repeats of K policy steps (episodes reset
 when they end, the reset time included) and prints the minimum and the median time per
@@ -70,13 +72,13 @@ def _time_steps(env: gym.Env, act: Callable[[np.ndarray], np.ndarray], repeats: 
     return out
 
 
-def _hri_env(config: str, shielded: bool, fidelity: str) -> gym.Env:
+def _hri_env(config: str, shielded: bool, fidelity: str, plant: str = "chain") -> gym.Env:
     import hri_envs  # noqa: F401  (registers the env)
     from agents.train import TRAIN_ENV_KWARGS
     from hri_envs.transport_env import CooperativeTransportEnv
     from shields import CBFShield
 
-    extra = {} if fidelity == "paper" else {"fidelity": fidelity}
+    extra = {"plant": plant} if fidelity == "paper" else {"fidelity": fidelity}
     if config == "rl":
         env = gym.make("hri_envs/CooperativeTransport-v0", **TRAIN_ENV_KWARGS, **extra)
     else:  # as agents.rollout.make_env builds the reproduction's env
@@ -114,6 +116,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=STEPS, help="policy steps per repeat")
     ap.add_argument("--fidelity", nargs="+", default=["paper", "ideal"],
                     choices=["paper", "ideal"])
+    ap.add_argument("--plant", nargs="+", default=["chain"], choices=["chain", "bullet"],
+                    help="who integrates the paper fidelity's plant")
     ap.add_argument("--configs", nargs="+", default=["rl", "paper"], choices=["rl", "paper"])
     ap.add_argument("--start", type=float, default=START_S,
                     help="simulated seconds run untimed first (robots and human under way)")
@@ -133,16 +137,18 @@ def main(argv: list[str] | None = None) -> int:
     for config in args.configs:
         policy_dt = 0.1 if config == "rl" else 0.01
         steps = args.steps if config == "rl" else 5 * args.steps
-        for fidelity in args.fidelity:
+        runs = [(f, p) for f in args.fidelity for p in (args.plant if f == "paper" else [""])]
+        for fidelity, plant in runs:
             for shielded in (False, True):
-                env = _hri_env(config, shielded, fidelity)
+                env = _hri_env(config, shielded, fidelity, plant or "chain")
                 try:
                     times = _time_steps(env, policy, args.repeats, steps,
                                         skip=max(2, round(args.start / policy_dt)))
                 finally:
                     env.close()
                 med = statistics.median(times)
-                name = f"{config}, {fidelity} fidelity, {'shielded' if shielded else 'plain'}"
+                kind = f"{fidelity}/{plant}" if plant else fidelity
+                name = f"{config}, {kind}, {'shielded' if shielded else 'plain'}"
                 ratio = "" if panda_med is None else f"{panda_med / med:.3f}"
                 print(f"{name:<34} {min(times):>11.5f} {1 / min(times):>12.1f} "
                       f"{1 / med:>8.1f} {ratio:>13} {policy_dt / med:>12.2f}", flush=True)

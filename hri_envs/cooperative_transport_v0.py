@@ -171,6 +171,10 @@ class CooperativeTransportParallelEnv(ParallelEnv):
         physics_hz, control_hz, policy_hz: the three rates.
         fidelity: "paper" (computed torque at physics_hz, the default) or "ideal"
             (ideal actuators, for training; hri_envs.sim, README "Performance").
+        plant: who integrates the paper fidelity's plant: "chain" (the default: the
+            compiled rigid chain, PyBullet's numbers to rounding, PyBullet itself
+            wherever a contact or a joint limit may act) or "bullet" (PyBullet at every
+            physics step); hri_envs.sim.
         human: "scripted" (timed waypoints, no human agent), "agent" (the ``human_0``
             agent commands its walking velocity) or "none".
         human_reward: "adversarial" or "cooperative" (module docstring).
@@ -205,6 +209,7 @@ class CooperativeTransportParallelEnv(ParallelEnv):
         render_mode: str | None = None,
         physics_hz: float = 1000.0,
         fidelity: str = "paper",
+        plant: str = "chain",
         control_hz: float = 100.0,
         policy_hz: float = 10.0,
         human: str = "scripted",
@@ -255,6 +260,7 @@ class CooperativeTransportParallelEnv(ParallelEnv):
             clamp_time_scaling=clamp_time_scaling,
             gui=render_mode == "human",
             fidelity=fidelity,
+            plant=plant,
             perception=perception,
         )
         self.metadata = {**self.metadata, "render_fps": policy_hz}

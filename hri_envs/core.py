@@ -168,6 +168,7 @@ class TransportCore:
         clamp_time_scaling: bool = True,
         gui: bool = False,
         fidelity: str = "paper",
+        plant: str = "chain",
         perception: Perception | None = None,
     ) -> None:
         if human not in HUMAN_MODES:
@@ -234,6 +235,7 @@ class TransportCore:
             stations=dict(self.cell.stations),
             n_loads=2,
             fidelity=fidelity,  # "paper" or "ideal" actuators (hri_envs.sim)
+            plant=plant,  # who integrates the paper fidelity's plant
         )
         self._filter: ControlFilter | None = None
         self._human: ScriptedHuman | VelocityHuman | None = None
@@ -317,7 +319,9 @@ class TransportCore:
         if self.clamp_time_scaling:
             c_ddot = min(max(float(c_ddot), -self.c_dot / dt), (1.0 - self.c_dot) / dt)
         qdd_ref = self._clik.a + self._clik.b * c_ddot + delta_u
-        report = self.sim.run_inner_loop(qdd_ref, self.rates.physics_per_control)
+        # the link frames of the tick's start let the compiled plant rule out contacts
+        report = self.sim.run_inner_loop(qdd_ref, self.rates.physics_per_control,
+                                         link_pos=self.kin.link_pos, link_rot=self.kin.link_rot)
         self.c += self.c_dot * dt + 0.5 * c_ddot * dt**2
         self.c_dot += c_ddot * dt
         self.t += dt

@@ -188,6 +188,21 @@ def link_hulls(urdf, link_index: dict[str, int]) -> tuple[np.ndarray, ...]:
             np.array(box_half, dtype=float))
 
 
+def robot_reach(urdf, hulls: tuple[np.ndarray, ...]) -> float:
+    """An upper bound (m) on the distance from any joint's origin to any point of the
+    collision primitives it moves: the lengths of all the URDF's joint offsets plus the
+    farthest hull point from its link frame (centre, half-length and radius of
+    ``link_hulls``' capsules). A joint turning at w rad/s moves no point faster than
+    w times this."""
+    offsets = 0.0
+    for joint in ET.fromstring(urdf.read_text()).iter("joint"):
+        origin = joint.find("origin")
+        if origin is not None:
+            offsets += float(np.linalg.norm([float(v) for v in origin.get("xyz", "0 0 0").split()]))
+    _, _, centre, _, half, radius, _, _ = hulls
+    return offsets + float(np.max(np.linalg.norm(centre, axis=1) + half + radius))
+
+
 def capsule_poses(points: np.ndarray, bone_i: np.ndarray,
                          bone_j: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centres, quaternions and z axes of the bones between skeleton ``points`` i and j:

@@ -250,3 +250,98 @@ def ideal_step(q, qd, qdd_ref, mass, h, tau_max, period, torques, hit, q_new, qd
             q_new[r, j] = q[r, j] + qd[r, j] * period + half * qdd_ref[r, j]
             qd_new[r, j] = qd[r, j] + qdd_ref[r, j] * period
     return False
+
+
+@njit(cache=True, nogil=True)
+def _solve_spd(a, b, x):
+    """x = a^-1 b for the symmetric positive definite a (n, n) by Cholesky (a is
+    overwritten with its factor)."""
+    n = a.shape[0]
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= a[j, k] * a[j, k]
+        d = np.sqrt(s)
+        a[j, j] = d
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= a[i, k] * a[j, k]
+            a[i, j] = s / d
+    for i in range(n):  # L y = b
+        s = b[i]
+        for k in range(i):
+            s -= a[i, k] * x[k]
+        x[i] = s / a[i, i]
+    for i in range(n - 1, -1, -1):  # L^T x = y
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= a[k, i] * x[k]
+        x[i] = s / a[i, i]
+
+
+@njit(cache=True, nogil=True)
+def plant_period(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic, mass, com,
+                 inertia, gravity, dt, n_steps, q_lo, q_hi, limit_margin, qd_cap, torques,
+                 saturated, qd_peak):
+    """``n_steps`` physics steps of the paper loop with the plant integrated here, as
+    PyBullet integrates it where no contact or joint limit acts (hri_envs.sim): per step
+    the clipped computed torque of :func:`computed_torque`, the plant's acceleration
+    qdd = M(q)^-1 (applied - C(q, qd) qd - g(q)) (M by its columns, a Cholesky solve),
+    then qd += qdd dt, q += qd dt (semi-implicit Euler). q, qd (N, n) are advanced in
+    place; ``torques`` holds the last step's, ``saturated`` counts the clipped joints
+    and ``qd_peak`` (N, n) the largest |qd| of each joint over the period.
+
+    Returns 0, or k + 1 when at the start of step k (k = n_steps: the end) a joint
+    lay within ``limit_margin`` of a URDF limit q_lo, q_hi or moved faster than
+    ``qd_cap``: there PyBullet's limit constraints (or its velocity clamp) might act,
+    and the caller runs the period through PyBullet instead."""
+    n_rob, n = q.shape
+    rot = np.empty((n, 3, 3))
+    pos = np.empty((n, 3))
+    tau = np.empty(n)
+    h0 = np.empty(n)
+    rhs = np.empty(n)
+    qdd = np.empty(n)
+    rest = np.zeros(n)
+    column = np.empty(n)
+    big_m = np.empty((n, n))
+    work = np.empty((2 * n + 7, 3))
+    for r in range(n_rob):
+        for j in range(n):
+            qd_peak[r, j] = abs(qd[r, j])
+    for k in range(n_steps + 1):
+        for r in range(n_rob):
+            for j in range(n):
+                if q[r, j] < q_lo[j] + limit_margin or q[r, j] > q_hi[j] - limit_margin \
+                        or abs(qd[r, j]) > qd_cap:
+                    return k + 1
+        if k == n_steps:
+            return 0
+        for r in range(n_rob):
+            _frames(q[r], rot0, pos0, axis, prismatic, rot, pos)
+            _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], qdd_ref[r], gravity, 0,
+                 tau, work)
+            _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], rest, gravity, 0, h0,
+                 work)
+            for j in range(n):
+                felt = friction[j] * qd[r, j]
+                t = tau[j] + felt
+                c = min(max(t, -tau_max[j]), tau_max[j])
+                if c != t:
+                    saturated[r, j] += 1
+                torques[r, j] = c
+                rhs[j] = (c - felt) - h0[j]
+            for j in range(n):
+                _mass_column(rot, pos, axis, prismatic, mass, com, inertia, j, column, work)
+                for i in range(j, n):
+                    big_m[i, j] = column[i]
+                    big_m[j, i] = column[i]
+            _solve_spd(big_m, rhs, qdd)
+            for j in range(n):
+                v = qd[r, j] + qdd[j] * dt
+                qd[r, j] = v
+                q[r, j] = q[r, j] + v * dt
+                if abs(v) > qd_peak[r, j]:
+                    qd_peak[r, j] = abs(v)
+    return 0

@@ -62,6 +62,7 @@ from hri_envs.distance_bounds import (
     capsule_poses,
     distance_bounds,
     link_hulls,
+    robot_reach,
 )
 from hri_envs.dynamics import GRAVITY, RigidChain
 from hri_envs.dynamics import bias as chain_bias
@@ -69,6 +70,7 @@ from hri_envs.dynamics import inverse_dynamics as chain_inverse_dynamics
 from hri_envs.dynamics import mass_matrix as chain_mass_matrix
 from hri_envs.errors import ConfigurationError, HeadlessGuiWarning, StateError
 from hri_envs.native_output import quiet_native_output
+from hri_envs.robot import LINK_NAMES
 
 with quiet_native_output():  # PyBullet prints its build banner when imported
     import pybullet
@@ -76,17 +78,19 @@ with quiet_native_output():  # PyBullet prints its build banner when imported
 
 try:  # compiled per-tick geometry (numba is a runtime dependency; numpy is the reference)
     from hri_envs.sim_kernels import capsule_poses as _capsule_poses
+    from hri_envs.sim_kernels import contact_free as _contact_free
     from hri_envs.sim_kernels import distance_bounds as _distance_bounds_kernel
     from hri_envs.sim_kernels import smallest as _smallest
     from hri_envs.sim_kernels import tighten as _tighten
 except ImportError:  # pragma: no cover - numba missing: the numpy reference
-    _capsule_poses = _distance_bounds_kernel = _smallest = _tighten = None
+    _capsule_poses = _contact_free = _distance_bounds_kernel = _smallest = _tighten = None
 try:
     from hri_envs.dynamics_kernel import computed_torque as _computed_torque
     from hri_envs.dynamics_kernel import ideal_step as _ideal_step
     from hri_envs.dynamics_kernel import mass_and_bias as _mass_and_bias
+    from hri_envs.dynamics_kernel import plant_period as _plant_period
 except ImportError:  # pragma: no cover - numba missing: the numpy reference
-    _computed_torque = _ideal_step = _mass_and_bias = None
+    _computed_torque = _ideal_step = _mass_and_bias = _plant_period = None
 
 ROBOT_URDF = "mobile_smart_six.urdf"
 ARM_JOINT_NAMES = ("base_x", "base_y", "j1", "j2", "j3", "j4", "j5", "j6")
@@ -100,6 +104,19 @@ HUMAN_RGBA = (0.95, 0.55, 0.2, 1.0)
 HIDDEN_POSITION = (0.0, 0.0, -50.0)
 # "paper": computed torque at physics_hz; "ideal": ideal actuators (module docstring).
 FIDELITIES = ("paper", "ideal")
+# Who integrates the paper fidelity's plant: "chain", the compiled rigid chain wherever
+# no contact or joint limit can act (PyBullet elsewhere), or "bullet", PyBullet always.
+PLANTS = ("chain", "bullet")
+# The compiled plant hands a control period to PyBullet when a joint comes this close to
+# a URDF limit (m or rad; PyBullet's limit constraints act from the limit on), a joint
+# is faster than PLANT_SPEED_CAP (PyBullet clamps coordinate speeds at 100), or a robot
+# comes within CONTACT_MARGIN (m) of another robot or of the floor (PyBullet's contacts
+# start at its contact breaking threshold, 0.02 m).
+LIMIT_MARGIN = 1e-3
+# The platform's frame (LINK_NAMES): only the horizontal base joints move it.
+_PLATFORM_FRAME = LINK_NAMES.index("platform")
+PLANT_SPEED_CAP = 50.0
+CONTACT_MARGIN = 0.03
 
 
 @dataclass(frozen=True)
@@ -168,6 +185,9 @@ class BulletWorld:
         n_loads: number of load bodies (kinematic, posed by the caller).
         fidelity: ``"paper"`` (computed torque at ``physics_hz``) or ``"ideal"``
             (ideal actuators, for training); see the module docstring.
+        plant: who integrates the paper fidelity's plant: ``"chain"`` (compiled,
+            PyBullet's numbers to rounding; PyBullet where a contact or a joint limit may
+            act) or ``"bullet"`` (PyBullet at every physics step); module docstring.
     """
 
     def __init__(
@@ -182,9 +202,12 @@ class BulletWorld:
         stations: dict[str, tuple[float, float]] | None = None,
         n_loads: int = 1,
         fidelity: str = "paper",
+        plant: str = "chain",
     ) -> None:
         if fidelity not in FIDELITIES:
             raise ConfigurationError(f"fidelity must be one of {FIDELITIES}, got {fidelity!r}")
+        if plant not in PLANTS:
+            raise ConfigurationError(f"plant must be one of {PLANTS}, got {plant!r}")
         if n_robots < 1:
             raise ConfigurationError(f"n_robots must be >= 1, got {n_robots}")
         if not np.isfinite(physics_hz) or physics_hz <= 0:
@@ -194,6 +217,7 @@ class BulletWorld:
             "n_robots": n_robots, "tau_max": tau_max, "friction": friction,
             "physics_hz": physics_hz, "gui": gui, "human_capsules": tuple(human_capsules),
             "stations": dict(stations or {}), "n_loads": n_loads, "fidelity": fidelity,
+            "plant": plant,
         }
         self._configure(self._config)
         self._connect()
@@ -211,6 +235,9 @@ class BulletWorld:
         self._bone_half = np.array([0.5 * c.length for c in self.human_capsules])
         self._bone_radius = np.array([c.radius for c in self.human_capsules])
         self.fidelity = config.get("fidelity", "paper")
+        self.plant = config.get("plant", "chain")
+        # the paper fidelity's control periods by who integrated them (diagnostics)
+        self.plant_periods = {"chain": 0, "bullet": 0}
         # the robots' dynamics model, the URDF's rigid chain (module docstring)
         self._chain = _robot_chain()
         self._closed = True
@@ -246,6 +273,8 @@ class BulletWorld:
         self._bone_axes: tuple[np.ndarray, np.ndarray] | None = None  # (centres, z axes)
         self._bone_pending = [False] * len(self.human_bones)  # poses not yet sent
         self._hulls = link_hulls(self._urdf_path(), self._link_index)
+        self._q_lo, self._q_hi = self._joint_limits(self.robots[0])
+        self._reach = robot_reach(self._urdf_path(), self._hulls)
         self._pairs: dict[tuple[int, ...], list[tuple[int, int, int, int]]] = {}
         self.loads = [self._add_load() for _ in range(cfg["n_loads"])]
         for xy in cfg["stations"].values():
@@ -285,6 +314,15 @@ class BulletWorld:
         if missing:
             raise ConfigurationError(f"robot URDF lacks joints {missing}")
         return [names[n] for n in ARM_JOINT_NAMES]
+
+    def _joint_limits(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        """The URDF limits of the joints (lower, upper), +-inf where there is none."""
+        lo, hi = np.full(len(self.joint_indices), -np.inf), np.full(len(self.joint_indices), np.inf)
+        for k, j in enumerate(self.joint_indices):
+            info = self._bc.getJointInfo(body, j)
+            if info[8] <= info[9]:  # PyBullet: no limit when lower > upper
+                lo[k], hi[k] = info[8], info[9]
+        return lo, hi
 
     def _find_links(self, body: int) -> dict[str, int]:
         return {
@@ -420,17 +458,31 @@ class BulletWorld:
                               c.rot, c.pos, c.axis, c.prismatic, c.mass, c.com, c.inertia,
                               GRAVITY)
 
-    def run_inner_loop(self, qdd_ref: np.ndarray, n_steps: int) -> InnerLoopReport:
+    def run_inner_loop(self, qdd_ref: np.ndarray, n_steps: int, *,
+                       link_pos: np.ndarray | None = None,
+                       link_rot: np.ndarray | None = None) -> InnerLoopReport:
         """Track ``qdd_ref`` (N, 8) for ``n_steps`` physics steps with computed torque.
 
         In the ideal-actuator mode the period is one exact step of n_steps * dt
         (module docstring); ``saturated`` then counts each clipped joint n_steps times.
+        With ``plant="chain"`` the paper fidelity integrates the period itself when the
+        robots' URDF link frames at the present state, ``link_pos`` (N, 10, 3) and
+        ``link_rot`` (N, 10, 3, 3) as hri_envs.kinematics gives them, show that no
+        contact can start; without them PyBullet steps it.
         """
         qdd_ref = self._check_joint_array(qdd_ref, "qdd_ref")
         if n_steps < 1:
             raise ConfigurationError(f"n_steps must be >= 1, got {n_steps}")
         if self.fidelity == "ideal":
             return self._ideal_period(qdd_ref, n_steps)
+        if self.plant == "chain" and link_pos is not None and link_rot is not None \
+                and _plant_period is not None and not self.gui:
+            report = self._chain_period(qdd_ref, n_steps, link_pos, link_rot)
+            if report is not None:
+                self.plant_periods["chain"] += 1
+                return report
+        self.plant_periods["bullet"] += 1
+        self.sync_robots()  # PyBullet steps from the state the chain integrated
         # One compiled call per physics step computes every robot's torque from the
         # chain (hri_envs.dynamics_kernel.computed_torque), between the joint reads and
         # the torque writes that PyBullet needs per robot.
@@ -458,6 +510,39 @@ class BulletWorld:
         qdd_measured = (self._state[1] - qd_start) / (n_steps * self.dt)
         return InnerLoopReport(torques=torques, saturated=saturated,
                                qdd_measured=qdd_measured)
+
+    def _chain_period(self, qdd_ref: np.ndarray, n_steps: int, link_pos: np.ndarray,
+                      link_rot: np.ndarray) -> InnerLoopReport | None:
+        """The paper loop's period with the plant integrated by the compiled chain
+        (dynamics_kernel.plant_period), or None where PyBullet must step it: a joint near
+        a URDF limit or too fast, or a robot that may touch another or the floor within
+        the period (sim_kernels.contact_free, on how far the period's joint speeds can
+        carry any point: the base speeds plus the arm speeds times the robot's reach)."""
+        if self._state is None:
+            self._state = self._read_state()
+        q0, qd0 = self._state
+        q, qd = q0.copy(), qd0.copy()
+        c = self._chain
+        torques, peak = np.empty(q.shape), np.empty(q.shape)
+        saturated = np.zeros(q.shape, dtype=np.int64)
+        if _plant_period(q, qd, qdd_ref, self.friction, self.tau_max, c.rot, c.pos, c.axis,
+                         c.prismatic, c.mass, c.com, c.inertia, GRAVITY, self.dt, n_steps,
+                         self._q_lo, self._q_hi, LIMIT_MARGIN, PLANT_SPEED_CAP, torques,
+                         saturated, peak):
+            return None
+        period = n_steps * self.dt
+        travel = period * (peak[:, 0] + peak[:, 1] + self._reach * peak[:, 2:].sum(axis=1))
+        _, frame, centre, axis, half, radius, box_axes, box_half = self._hulls
+        if not _contact_free(np.ascontiguousarray(link_pos, dtype=float),
+                             np.ascontiguousarray(link_rot, dtype=float), frame, centre, axis,
+                             half, radius, box_axes, box_half, _PLATFORM_FRAME, travel,
+                             CONTACT_MARGIN):
+            return None
+        self._dynamics = {}
+        self._state = (q, qd)
+        self._robot_pending = [True] * self.n_robots  # sent when a query reads a robot
+        return InnerLoopReport(torques=torques, saturated=saturated,
+                               qdd_measured=(qd - qd0) / period)
 
     def _computed_torque(self, q, qd, qdd_ref, c, torques, saturated, applied) -> None:
         """One physics step's clipped computed torque (dynamics_kernel.computed_torque)."""

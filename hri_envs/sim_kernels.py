@@ -241,3 +241,73 @@ def tighten(flat, low, link_pos, link_rot, frame, centre, box_axes, box_half, mi
         tight[j] = value
         order[j] = flat[i]
     return order, tight
+
+
+
+@njit(cache=True, nogil=True)
+def contact_free(link_pos, link_rot, frame, centre, axis, half, radius, box_axes, box_half,
+                 still_frame, travel, margin):
+    """Whether no robot can come within ``margin`` of another robot or of the floor
+    (z = 0) while each robot's points move at most ``travel`` (N,) m: bounds from the
+    hulls of the collision primitives (distance_bounds.link_hulls) at the link frames
+    ``link_pos`` (N, F, 3), ``link_rot`` (N, F, 3, 3). A pair of hulls is apart by at
+    least their capsules' distance and by their boxes' gap along any face normal; a
+    hull's lowest point is at least its box's and its capsule's. The hulls of frame
+    ``still_frame`` (the platform, moved by the horizontal base joints alone) keep their
+    height."""
+    n_rob, n_k = link_pos.shape[0], frame.shape[0]
+    c = np.empty((n_rob, n_k, 3))
+    a = np.empty((n_rob, n_k, 3))
+    bx = np.empty((n_rob, n_k, 3, 3))
+    for r in range(n_rob):
+        for k in range(n_k):
+            f = frame[k]
+            for i in range(3):
+                c[r, k, i] = link_pos[r, f, i] + link_rot[r, f, i, 0] * centre[k, 0] \
+                    + link_rot[r, f, i, 1] * centre[k, 1] + link_rot[r, f, i, 2] * centre[k, 2]
+                a[r, k, i] = link_rot[r, f, i, 0] * axis[k, 0] \
+                    + link_rot[r, f, i, 1] * axis[k, 1] + link_rot[r, f, i, 2] * axis[k, 2]
+                for m in range(3):
+                    bx[r, k, i, m] = link_rot[r, f, i, 0] * box_axes[k, 0, m] \
+                        + link_rot[r, f, i, 1] * box_axes[k, 1, m] \
+                        + link_rot[r, f, i, 2] * box_axes[k, 2, m]
+            box_low = c[r, k, 2] - (abs(bx[r, k, 2, 0]) * box_half[k, 0]
+                                    + abs(bx[r, k, 2, 1]) * box_half[k, 1]
+                                    + abs(bx[r, k, 2, 2]) * box_half[k, 2])
+            cap_low = c[r, k, 2] - abs(a[r, k, 2]) * half[k] - radius[k]
+            need = margin + (0.0 if f == still_frame else travel[r])
+            if not max(box_low, cap_low) >= need:  # (a NaN is not clear either)
+                return False
+    for r1 in range(n_rob):
+        for r2 in range(r1 + 1, n_rob):
+            need = margin + travel[r1] + travel[r2]
+            for k1 in range(n_k):
+                for k2 in range(n_k):
+                    h1, h2 = half[k1], half[k2]
+                    bound = segment_distance(
+                        c[r1, k1, 0] - h1 * a[r1, k1, 0], c[r1, k1, 1] - h1 * a[r1, k1, 1],
+                        c[r1, k1, 2] - h1 * a[r1, k1, 2], 2.0 * h1 * a[r1, k1, 0],
+                        2.0 * h1 * a[r1, k1, 1], 2.0 * h1 * a[r1, k1, 2],
+                        c[r2, k2, 0] - h2 * a[r2, k2, 0], c[r2, k2, 1] - h2 * a[r2, k2, 1],
+                        c[r2, k2, 2] - h2 * a[r2, k2, 2], 2.0 * h2 * a[r2, k2, 0],
+                        2.0 * h2 * a[r2, k2, 1], 2.0 * h2 * a[r2, k2, 2]) \
+                        - radius[k1] - radius[k2]
+                    if bound >= need:
+                        continue
+                    d0 = c[r2, k2, 0] - c[r1, k1, 0]
+                    d1 = c[r2, k2, 1] - c[r1, k1, 1]
+                    d2 = c[r2, k2, 2] - c[r1, k1, 2]
+                    for side in range(2):  # the face normals of box 1, then of box 2
+                        rs, ks = (r1, k1) if side == 0 else (r2, k2)
+                        for m in range(3):
+                            n0, n1, n2 = bx[rs, ks, 0, m], bx[rs, ks, 1, m], bx[rs, ks, 2, m]
+                            gap = abs(n0 * d0 + n1 * d1 + n2 * d2)
+                            for i in range(3):
+                                gap -= abs(n0 * bx[r1, k1, 0, i] + n1 * bx[r1, k1, 1, i]
+                                           + n2 * bx[r1, k1, 2, i]) * box_half[k1, i]
+                                gap -= abs(n0 * bx[r2, k2, 0, i] + n1 * bx[r2, k2, 1, i]
+                                           + n2 * bx[r2, k2, 2, i]) * box_half[k2, i]
+                            bound = max(bound, gap)
+                    if not bound >= need:
+                        return False
+    return True
