@@ -107,12 +107,14 @@ def task_reward_terms(
 ) -> dict[str, float]:
     """The robot team's reward terms of one policy step (they sum to the reward)."""
     w = weights
-    du = np.array([r.delta_u / du_scale for r in records])
+    du = np.array([r.delta_u for r in records]) / du_scale
     last = records[-1]
+    # the means as np.mean forms them (one pairwise sum, then the division), without
+    # its wrapper's cost: this runs every policy step
     return {
         "progress": w.progress * float(core.c - c_before),
-        "violation": -w.violation * float(np.mean([r.violation for r in records])),
-        "effort": -w.effort * float(np.mean(du**2)),
+        "violation": -w.violation * (sum(r.violation for r in records) / len(records)),
+        "effort": -w.effort * float((du * du).sum() / du.size),
         "tracking": -w.tracking * float(last.tracking_error_pos),
         "completion": w.completion * float(core.task_complete),
         "contact": -w.contact * float(last.contact),
@@ -162,14 +164,14 @@ def team_observation(core: TransportCore) -> np.ndarray:
             TRACKING_SCALE * core.tracking_error,
             human_rel,
             human_vel,
-            [np.clip((core.field_value - f_min) / f_min, *MARGIN_CLIP)],
-            np.clip(core.field_per_robot / f_min, *FIELD_CLIP),
+            [min(max((core.field_value - f_min) / f_min, MARGIN_CLIP[0]), MARGIN_CLIP[1])],
+            np.minimum(np.maximum(core.field_per_robot / f_min, FIELD_CLIP[0]), FIELD_CLIP[1]),
         ]
     )
     bounds = _BOUNDS.get(core)
     if bounds is None:  # fixed per core (its limits and size): built once, not per step
         bounds = _BOUNDS[core] = team_observation_bounds(core)
-    return np.clip(obs.astype(np.float32), *bounds)
+    return np.minimum(np.maximum(obs.astype(np.float32), bounds[0]), bounds[1])  # clip
 
 
 _BOUNDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()

@@ -71,7 +71,9 @@ class Separation:
     robot_speed: float
 
     def to_info(self) -> dict[str, float]:
-        return dataclasses.asdict(self)
+        """The terms as a plain dict (the fields, in their order; all floats, so no deep
+        copy as dataclasses.asdict makes: that costs ~14 us a policy step)."""
+        return dict(self.__dict__)
 
 
 def human_approach_speed(state: ShieldState, params: SSMParams,
