@@ -12,7 +12,10 @@ repeats, so that other load on the machine inflates the figure as little as poss
   ``calculateInverseDynamics`` per robot (what every control tick needs);
 - one physics step's computed torque: ``computed_torque`` (inverse dynamics, clip,
   friction) against one ``calculateInverseDynamics`` per robot and the float loop
-  around it (what every physics step of the paper fidelity needs).
+  around it (what every physics step of the paper fidelity needs);
+- one control period of the paper loop (ten 1 kHz steps, the robots holding still, 6 m
+  apart): ``BulletWorld.run_inner_loop`` with ``plant="bullet"`` (PyBullet steps, reads
+  and torque writes) against ``plant="chain"`` (``plant_period`` and the contact check).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import pybullet  # noqa: E402
 
 from hri_envs.dynamics import GRAVITY  # noqa: E402
 from hri_envs.dynamics_kernel import computed_torque, mass_and_bias  # noqa: E402
+from hri_envs.kinematics import forward_kinematics  # noqa: E402
 from hri_envs.robot import DEFAULT_LIMITS, RobotDynamicsParams  # noqa: E402
 from hri_envs.sim import BulletWorld  # noqa: E402
 
@@ -89,12 +93,36 @@ def bench(n_robots: int, calls: int, seed: int = 0) -> dict[str, tuple[float, fl
         world.close()
 
 
+def bench_period(n_robots: int, calls: int) -> dict[str, tuple[float, float]]:
+    """(best, median) microseconds of one paper-loop control period, each plant."""
+    lim, friction = DEFAULT_LIMITS, RobotDynamicsParams().viscous_friction
+    q = np.zeros((n_robots, 8))
+    q[:, 0] = 6.0 * np.arange(n_robots)
+    q[:, 3] = 0.3
+    qd, qdd = np.zeros(q.shape), np.zeros(q.shape)
+    kin = forward_kinematics(q, qd)
+    out = {}
+    for plant in ("bullet", "chain"):
+        world = BulletWorld(n_robots=n_robots, tau_max=lim.tau_max, friction=friction,
+                            plant=plant)
+        try:
+            world.reset_robots(q, qd)
+            out[f"paper period (10 steps), {plant}"] = _time(
+                lambda w=world: w.run_inner_loop(qdd, 10, link_pos=kin.link_pos,
+                                                 link_rot=kin.link_rot), calls // 10)
+            assert world.plant_periods[plant] > 0  # each plant integrated its periods
+        finally:
+            world.close()
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", type=int, default=3)
     parser.add_argument("--calls", type=int, default=2000)
     args = parser.parse_args(argv)
-    for name, (best, median) in bench(args.robots, args.calls).items():
+    rows = {**bench(args.robots, args.calls), **bench_period(args.robots, args.calls)}
+    for name, (best, median) in rows.items():
         print(f"{name:36s} N={args.robots}: {best:6.1f} us/call best, {median:6.1f} us median")
 
 

@@ -3,7 +3,8 @@
 hri_envs.sim takes the robots' M(q), h(q, qd) (every control tick: the shield's state,
 the SSM metric, the ideal fidelity's step) and the paper loop's computed torque (every
 physics step) from here, for all robots in one call instead of one PyBullet call per
-robot and quantity; PyBullet still steps the paper fidelity's plant. :class:`RigidChain`
+robot and quantity, and by default the paper fidelity's plant as well (its forward
+dynamics, hri_envs.dynamics_kernel.plant_period). :class:`RigidChain`
 reads the serial chain of the URDF (joint origins, axes and types; each link's mass,
 centre of mass and inertia, fixed children merged into their parent), and the
 recursive Newton-Euler algorithm (Craig, *Introduction to Robotics*, eqs. 6.45-6.53, in

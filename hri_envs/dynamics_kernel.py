@@ -6,7 +6,10 @@ no gravity), written as loops over robots, bodies and coordinates: the reference
 small-array numpy calls cost far more than its arithmetic. In the columns of M the
 bodies below joint j do not move and the angular velocity is zero, so their terms,
 exact zeros in the reference, are skipped. The tests hold this kernel to the reference
-and both to PyBullet (~1e-12). Compiled on first use (numba, cache=True).
+and both to PyBullet (~1e-12). :func:`plant_period` integrates the paper fidelity's
+plant from the same recursions (M by its columns, a Cholesky solve) as PyBullet steps
+it; tests/hri_envs/test_plant.py holds it to PyBullet's own steps. Compiled on first
+use (numba, cache=True).
 """
 
 from __future__ import annotations
