@@ -103,7 +103,7 @@ def acceleration_bounds(
     Returns:
         (qdd_min, qdd_max), each (N, J).
     """
-    diag = np.einsum("njj->nj", mass_matrix)
+    diag = np.diagonal(mass_matrix, axis1=1, axis2=2)  # (the numbers, no copy)
     coupling = np.einsum("njk,nk->nj", mass_matrix, qdd) - diag * qdd
     return (-tau_max - bias - coupling) / diag, (tau_max - bias - coupling) / diag
 

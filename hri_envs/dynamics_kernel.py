@@ -289,8 +289,9 @@ def plant_period(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic,
                  saturated, qd_peak):
     """``n_steps`` physics steps of the paper loop with the plant integrated here, as
     PyBullet integrates it where no contact or joint limit acts (hri_envs.sim): per step
-    the clipped computed torque of :func:`computed_torque`, the plant's acceleration
-    qdd = M(q)^-1 (applied - C(q, qd) qd - g(q)) (M by its columns, a Cholesky solve),
+    the clipped computed torque M(q) qdd_ref + h(q, qd), formed from the M and h the
+    plant needs anyway (the numbers of :func:`computed_torque` to rounding), the plant's
+    acceleration qdd = M(q)^-1 (applied - C(q, qd) qd - g(q)) (a Cholesky solve),
     then qd += qdd dt, q += qd dt (semi-implicit Euler). q, qd (N, n) are advanced in
     place; ``torques`` holds the last step's, ``saturated`` counts the clipped joints
     and ``qd_peak`` (N, n) the largest |qd| of each joint over the period.
@@ -302,7 +303,6 @@ def plant_period(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic,
     n_rob, n = q.shape
     rot = np.empty((n, 3, 3))
     pos = np.empty((n, 3))
-    tau = np.empty(n)
     h0 = np.empty(n)
     rhs = np.empty(n)
     qdd = np.empty(n)
@@ -323,23 +323,24 @@ def plant_period(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic,
             return 0
         for r in range(n_rob):
             _frames(q[r], rot0, pos0, axis, prismatic, rot, pos)
-            _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], qdd_ref[r], gravity, 0,
-                 tau, work)
             _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], rest, gravity, 0, h0,
                  work)
-            for j in range(n):
-                felt = friction[j] * qd[r, j]
-                t = tau[j] + felt
-                c = min(max(t, -tau_max[j]), tau_max[j])
-                if c != t:
-                    saturated[r, j] += 1
-                torques[r, j] = c
-                rhs[j] = (c - felt) - h0[j]
             for j in range(n):
                 _mass_column(rot, pos, axis, prismatic, mass, com, inertia, j, column, work)
                 for i in range(j, n):
                     big_m[i, j] = column[i]
                     big_m[j, i] = column[i]
+            for j in range(n):  # the computed torque M qdd_ref + h (+ F qd), clipped
+                t = h0[j]
+                for k in range(n):
+                    t += big_m[j, k] * qdd_ref[r, k]
+                felt = friction[j] * qd[r, j]
+                t += felt
+                c = min(max(t, -tau_max[j]), tau_max[j])
+                if c != t:
+                    saturated[r, j] += 1
+                torques[r, j] = c
+                rhs[j] = (c - felt) - h0[j]
             _solve_spd(big_m, rhs, qdd)
             for j in range(n):
                 v = qd[r, j] + qdd[j] * dt
