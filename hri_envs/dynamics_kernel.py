@@ -1,15 +1,15 @@
 """Compiled M(q), h(q, qd) and computed torque of every robot in one call (hri_envs.sim).
 
-The recursion of the numpy reference ``hri_envs.dynamics`` (recursive Newton-Euler in
-link coordinates; column j of M is the joint forces of qdd = e_j with no velocity and
-no gravity), written as loops over robots, bodies and coordinates: the reference's
-small-array numpy calls cost far more than its arithmetic. In the columns of M the
-bodies below joint j do not move and the angular velocity is zero, so their terms,
-exact zeros in the reference, are skipped. The tests hold this kernel to the reference
-and both to PyBullet (~1e-12). :func:`plant_period` integrates the paper fidelity's
-plant from the same recursions (M by its columns, a Cholesky solve) as PyBullet steps
-it; tests/hri_envs/test_plant.py holds it to PyBullet's own steps. Compiled on first
-use (numba, cache=True).
+h and the computed torque are the recursion of the numpy reference ``hri_envs.dynamics``
+(recursive Newton-Euler in link coordinates), written as loops over robots, bodies and
+coordinates: the reference's small-array numpy calls cost far more than its
+arithmetic. M(q) comes from the composite rigid bodies instead of the reference's
+columns (joint forces of qdd = e_j at rest), an independent algorithm that gives the
+same numbers to rounding at a fifth of the cost. The tests hold this kernel to the
+reference and both to PyBullet (~1e-12). :func:`plant_period` integrates the paper
+fidelity's plant from the same M and h (a Cholesky solve) as PyBullet steps it;
+tests/hri_envs/test_plant.py holds it to PyBullet's own steps. Compiled on first use
+(numba, cache=True).
 """
 
 from __future__ import annotations
@@ -50,13 +50,13 @@ def _frames(q, rot0, pos0, axis, prismatic, rot, pos):
             pos[k, i] = pos0[k, i]
 
 
-@njit(cache=True, nogil=True, inline="always")  # as a call it costs M(q) ~2 us more
-def _backward(rot, pos, axis, prismatic, com, f_body, t_body, first, out, f, t, g, w):
-    """The inward pass of _rne from the tip to body ``first``: each body's force f and
+@njit(cache=True, nogil=True, inline="always")
+def _backward(rot, pos, axis, prismatic, com, f_body, t_body, out, f, t, g, w):
+    """The inward pass of _rne from the tip to the root: each body's force f and
     moment t about its origin (its own and its children's), and out[k] the joint's
     share of them; f, t start at zero; g, w are scratch."""
     n = rot.shape[0]
-    for k in range(n - 1, first - 1, -1):
+    for k in range(n - 1, -1, -1):
         if k + 1 < n:
             for i in range(3):  # the child's force and moment in this frame
                 g[i] = rot[k + 1, i, 0] * f[0] + rot[k + 1, i, 1] * f[1] + rot[k + 1, i, 2] * f[2]
@@ -79,10 +79,9 @@ def _backward(rot, pos, axis, prismatic, com, f_body, t_body, first, out, f, t, 
 
 
 @njit(cache=True, nogil=True)
-def _rne(rot, pos, axis, prismatic, mass, com, inertia, qd, qdd, gravity, first, out, work):
-    """out[k] (k >= first) = joint forces of (qd, qdd) under ``gravity``; the bodies
-    before ``first`` must be at rest with no acceleration (true for M's columns).
-    ``work`` is scratch space, (2 n + 7, 3)."""
+def _rne(rot, pos, axis, prismatic, mass, com, inertia, qd, qdd, gravity, out, work):
+    """out = the joint forces of (qd, qdd) under ``gravity``; ``work`` is scratch
+    space, (2 n + 7, 3)."""
     n = rot.shape[0]
     f_body, t_body = work[:n], work[n:2 * n]
     om, al, ac, w, f, t, g = (work[2 * n], work[2 * n + 1], work[2 * n + 2], work[2 * n + 3],
@@ -90,7 +89,7 @@ def _rne(rot, pos, axis, prismatic, mass, com, inertia, qd, qdd, gravity, first,
     for i in range(3):
         om[i] = al[i] = ac[i] = f[i] = t[i] = 0.0
     ac[2] = gravity
-    for k in range(first, n):
+    for k in range(n):
         p0, p1, p2 = pos[k, 0], pos[k, 1], pos[k, 2]
         # acc + alpha x p + omega x (omega x p), in the parent frame
         x0 = om[1] * p2 - om[2] * p1
@@ -135,42 +134,87 @@ def _rne(rot, pos, axis, prismatic, mass, com, inertia, qd, qdd, gravity, first,
         t_body[k, 0] = ia0 + (om[1] * iw2 - om[2] * iw1)
         t_body[k, 1] = ia1 + (om[2] * iw0 - om[0] * iw2)
         t_body[k, 2] = ia2 + (om[0] * iw1 - om[1] * iw0)
-    _backward(rot, pos, axis, prismatic, com, f_body, t_body, first, out, f, t, g, w)
+    _backward(rot, pos, axis, prismatic, com, f_body, t_body, out, f, t, g, w)
 
 
 @njit(cache=True, nogil=True)
-def _mass_column(rot, pos, axis, prismatic, mass, com, inertia, j, out, work):
-    """out[k] (k >= j) = M[k, j]: _rne of qdd = e_j at rest without gravity, the terms
-    of omega (zero throughout) left out."""
+def _mass_crba(rot, pos, axis, prismatic, mass, com, inertia, big_m, comp):
+    """M(q) (n, n) into big_m by the composite rigid bodies (Featherstone, Rigid Body
+    Dynamics Algorithms, 6.2), in the bodies' own frames: each body's composite of itself
+    and its descendants (mass, first moment h and rotational inertia J about its origin;
+    ``inertia`` is about the centre of mass), then for each joint j the force and moment
+    that accelerate its composite at qdd = e_j, carried to every joint above it: M[i, j]
+    is joint i's share of them (the reference's columns, to rounding). ``comp`` is
+    scratch, (n, 13): mass, h (3), J (9)."""
     n = rot.shape[0]
-    f_body, t_body = work[:n], work[n:2 * n]
-    al, ac, w, f, t, g = (work[2 * n + 1], work[2 * n + 2], work[2 * n + 3],
-                          work[2 * n + 4], work[2 * n + 5], work[2 * n + 6])
-    for i in range(3):
-        al[i] = ac[i] = f[i] = t[i] = 0.0
-        if prismatic[j]:
-            ac[i] = axis[j, i]
-        else:
-            al[i] = axis[j, i]
-    for k in range(j, n):
-        if k > j:
-            p0, p1, p2 = pos[k, 0], pos[k, 1], pos[k, 2]
-            w[0] = ac[0] + (al[1] * p2 - al[2] * p1)
-            w[1] = ac[1] + (al[2] * p0 - al[0] * p2)
-            w[2] = ac[2] + (al[0] * p1 - al[1] * p0)
-            l0, l1, l2 = al[0], al[1], al[2]
-            for i in range(3):
-                ac[i] = rot[k, 0, i] * w[0] + rot[k, 1, i] * w[1] + rot[k, 2, i] * w[2]
-                al[i] = rot[k, 0, i] * l0 + rot[k, 1, i] * l1 + rot[k, 2, i] * l2
-        c0, c1, c2 = com[k, 0], com[k, 1], com[k, 2]
+    for k in range(n):  # each body alone: J about its origin = I_com + m (|c|^2 E - c c^T)
         m = mass[k]
-        f_body[k, 0] = m * (ac[0] + (al[1] * c2 - al[2] * c1))
-        f_body[k, 1] = m * (ac[1] + (al[2] * c0 - al[0] * c2))
-        f_body[k, 2] = m * (ac[2] + (al[0] * c1 - al[1] * c0))
+        c0, c1, c2 = com[k, 0], com[k, 1], com[k, 2]
+        cc = c0 * c0 + c1 * c1 + c2 * c2
+        comp[k, 0] = m
+        comp[k, 1], comp[k, 2], comp[k, 3] = m * c0, m * c1, m * c2
         for i in range(3):
-            t_body[k, i] = inertia[k, i, 0] * al[0] + inertia[k, i, 1] * al[1] \
-                + inertia[k, i, 2] * al[2]
-    _backward(rot, pos, axis, prismatic, com, f_body, t_body, j, out, f, t, g, w)
+            ci = com[k, i]
+            for j in range(3):
+                e = cc if i == j else 0.0
+                comp[k, 4 + 3 * i + j] = inertia[k, i, j] + m * (e - ci * com[k, j])
+    for k in range(n - 1, 0, -1):  # add body k's composite to its parent's
+        mk = comp[k, 0]
+        hx, hy, hz = comp[k, 1], comp[k, 2], comp[k, 3]
+        r = rot[k]
+        px, py, pz = pos[k, 0], pos[k, 1], pos[k, 2]
+        # h in the parent's axes, and J rotated: R J R^T
+        g0 = r[0, 0] * hx + r[0, 1] * hy + r[0, 2] * hz
+        g1 = r[1, 0] * hx + r[1, 1] * hy + r[1, 2] * hz
+        g2 = r[2, 0] * hx + r[2, 1] * hy + r[2, 2] * hz
+        comp[k - 1, 0] += mk
+        comp[k - 1, 1] += g0 + mk * px
+        comp[k - 1, 2] += g1 + mk * py
+        comp[k - 1, 3] += g2 + mk * pz
+        pp = px * px + py * py + pz * pz
+        pg = px * g0 + py * g1 + pz * g2
+        p = (px, py, pz)
+        g = (g0, g1, g2)
+        for i in range(3):
+            for j in range(3):
+                rj = 0.0
+                for a in range(3):
+                    t = 0.0
+                    for b in range(3):
+                        t += comp[k, 4 + 3 * a + b] * r[j, b]
+                    rj += r[i, a] * t
+                e = (mk * pp + 2.0 * pg) if i == j else 0.0
+                comp[k - 1, 4 + 3 * i + j] += rj + e - mk * p[i] * p[j] - p[i] * g[j] \
+                    - g[i] * p[j]
+    for j in range(n):
+        a0, a1, a2 = axis[j, 0], axis[j, 1], axis[j, 2]
+        mj, hx, hy, hz = comp[j, 0], comp[j, 1], comp[j, 2], comp[j, 3]
+        if prismatic[j]:  # f = m a, n = h x a
+            f0, f1, f2 = mj * a0, mj * a1, mj * a2
+            n0, n1, n2 = hy * a2 - hz * a1, hz * a0 - hx * a2, hx * a1 - hy * a0
+        else:  # f = a x h, n = J a
+            f0, f1, f2 = a1 * hz - a2 * hy, a2 * hx - a0 * hz, a0 * hy - a1 * hx
+            n0 = comp[j, 4] * a0 + comp[j, 5] * a1 + comp[j, 6] * a2
+            n1 = comp[j, 7] * a0 + comp[j, 8] * a1 + comp[j, 9] * a2
+            n2 = comp[j, 10] * a0 + comp[j, 11] * a1 + comp[j, 12] * a2
+        for i in range(j, -1, -1):
+            if i < j:  # from body i + 1's frame into body i's
+                r = rot[i + 1]
+                px, py, pz = pos[i + 1, 0], pos[i + 1, 1], pos[i + 1, 2]
+                g0 = r[0, 0] * f0 + r[0, 1] * f1 + r[0, 2] * f2
+                g1 = r[1, 0] * f0 + r[1, 1] * f1 + r[1, 2] * f2
+                g2 = r[2, 0] * f0 + r[2, 1] * f1 + r[2, 2] * f2
+                w0 = r[0, 0] * n0 + r[0, 1] * n1 + r[0, 2] * n2
+                w1 = r[1, 0] * n0 + r[1, 1] * n1 + r[1, 2] * n2
+                w2 = r[2, 0] * n0 + r[2, 1] * n1 + r[2, 2] * n2
+                n0 = w0 + (py * g2 - pz * g1)
+                n1 = w1 + (pz * g0 - px * g2)
+                n2 = w2 + (px * g1 - py * g0)
+                f0, f1, f2 = g0, g1, g2
+            b0, b1, b2 = axis[i, 0], axis[i, 1], axis[i, 2]
+            v = (b0 * f0 + b1 * f1 + b2 * f2) if prismatic[i] else (b0 * n0 + b1 * n1 + b2 * n2)
+            big_m[i, j] = v
+            big_m[j, i] = v
 
 
 @njit(cache=True, nogil=True)
@@ -184,18 +228,14 @@ def mass_and_bias(q, qd, friction, rot0, pos0, axis, prismatic, mass, com, inert
     rot = np.empty((n, 3, 3))
     pos = np.empty((n, 3))
     rest = np.zeros(n)
-    column = np.empty(n)
+    comp = np.empty((n, 13))
     work = np.empty((2 * n + 7, 3))
     for r in range(n_rob):
         _frames(q[r], rot0, pos0, axis, prismatic, rot, pos)
-        _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], rest, gravity, 0, h[r], work)
+        _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], rest, gravity, h[r], work)
         for j in range(n):
             h[r, j] += friction[j] * qd[r, j]
-        for j in range(n):
-            _mass_column(rot, pos, axis, prismatic, mass, com, inertia, j, column, work)
-            for i in range(j, n):  # M is symmetric: the rows above j from column i
-                big_m[r, i, j] = column[i]
-                big_m[r, j, i] = column[i]
+        _mass_crba(rot, pos, axis, prismatic, mass, com, inertia, big_m[r], comp)
     return big_m, h
 
 
@@ -214,7 +254,7 @@ def computed_torque(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismat
     work = np.empty((2 * n + 7, 3))
     for r in range(n_rob):
         _frames(q[r], rot0, pos0, axis, prismatic, rot, pos)
-        _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], qdd_ref[r], gravity, 0,
+        _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], qdd_ref[r], gravity,
              tau, work)
         for j in range(n):
             felt = friction[j] * qd[r, j]
@@ -291,7 +331,8 @@ def plant_period(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic,
     PyBullet integrates it where no contact or joint limit acts (hri_envs.sim): per step
     the clipped computed torque M(q) qdd_ref + h(q, qd), formed from the M and h the
     plant needs anyway (the numbers of :func:`computed_torque` to rounding), the plant's
-    acceleration qdd = M(q)^-1 (applied - C(q, qd) qd - g(q)) (a Cholesky solve),
+    acceleration qdd = M(q)^-1 (applied - C(q, qd) qd - g(q)) (M by the composite rigid
+    bodies, a Cholesky solve),
     then qd += qdd dt, q += qd dt (semi-implicit Euler). q, qd (N, n) are advanced in
     place; ``torques`` holds the last step's, ``saturated`` counts the clipped joints
     and ``qd_peak`` (N, n) the largest |qd| of each joint over the period.
@@ -307,8 +348,8 @@ def plant_period(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic,
     rhs = np.empty(n)
     qdd = np.empty(n)
     rest = np.zeros(n)
-    column = np.empty(n)
     big_m = np.empty((n, n))
+    comp = np.empty((n, 13))
     work = np.empty((2 * n + 7, 3))
     for r in range(n_rob):
         for j in range(n):
@@ -323,13 +364,9 @@ def plant_period(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic,
             return 0
         for r in range(n_rob):
             _frames(q[r], rot0, pos0, axis, prismatic, rot, pos)
-            _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], rest, gravity, 0, h0,
+            _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], rest, gravity, h0,
                  work)
-            for j in range(n):
-                _mass_column(rot, pos, axis, prismatic, mass, com, inertia, j, column, work)
-                for i in range(j, n):
-                    big_m[i, j] = column[i]
-                    big_m[j, i] = column[i]
+            _mass_crba(rot, pos, axis, prismatic, mass, com, inertia, big_m, comp)
             for j in range(n):  # the computed torque M qdd_ref + h (+ F qd), clipped
                 t = h0[j]
                 for k in range(n):
