@@ -122,13 +122,13 @@ PLANTS = ("chain", "bullet")
 # The compiled plant hands a control period to PyBullet when a joint comes this close to
 # a URDF limit (m or rad; PyBullet's limit constraints act from the limit on), a joint
 # is faster than PLANT_SPEED_CAP (PyBullet clamps coordinate speeds at 100), or a robot
-# comes within CONTACT_MARGIN (m) of another robot or of the floor (PyBullet's contacts
-# start at its contact breaking threshold, 0.02 m).
+# may come within CONTACT_MARGIN (m) of another robot or of the floor (Bullet's default
+# contact breaking threshold is 0.02 m).
 LIMIT_MARGIN = 1e-3
-# The platform's frame (LINK_NAMES): only the horizontal base joints move it.
-_PLATFORM_FRAME = LINK_NAMES.index("platform")
 PLANT_SPEED_CAP = 50.0
 CONTACT_MARGIN = 0.03
+# The platform's frame (LINK_NAMES): only the horizontal base joints move it.
+_PLATFORM_FRAME = LINK_NAMES.index("platform")
 
 
 @dataclass(frozen=True)

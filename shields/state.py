@@ -260,14 +260,17 @@ def _expected_shapes(n: int, j: int, n_seg: int, n_o: int) -> tuple[tuple[int, .
 
 def _all_finite(arrays: tuple) -> bool:
     """Whether every element of every array is finite: one compiled pass (numba), else
-    numpy over the arrays laid end to end."""
+    numpy over the arrays laid end to end (also for a dtype the kernel does not take)."""
     if _finite_kernel is not None:
-        return bool(_finite_kernel(arrays))
+        try:
+            return bool(_finite_kernel(arrays))
+        except Exception:  # noqa: BLE001 - e.g. an object array: numpy decides (or raises)
+            pass
     return bool(np.isfinite(np.concatenate([np.ravel(a) for a in arrays])).all())
 
 
 try:
-    from shields.tick_kernel import all_finite as _finite_kernel
+    from shields.tick_checks import all_finite as _finite_kernel
 except ImportError:  # pragma: no cover - numba missing: numpy
     _finite_kernel = None
 

@@ -348,3 +348,22 @@ def test_daqp_rows_clip_as_numpy_does() -> None:
     assert C.tobytes() == Cb[:5, :3].tobytes()
     assert lower.tobytes() == np.maximum(Cb[:5, 3], -DAQP_INF).tobytes()
     assert upper.tobytes() == np.minimum(Cb[:5, 4], DAQP_INF).tobytes()
+
+
+def test_the_state_check_is_compiled_and_numpys() -> None:
+    """ShieldState.validate's finiteness pass is the compiled one (a moved kernel once
+    left it on numpy's slower path, unnoticed), and it says what numpy says: finite, and
+    not with a NaN or an inf in any array field."""
+    import shields.state as state_module
+
+    assert state_module._finite_kernel is not None
+    state = random_state(np.random.default_rng(7))
+    arrays = state._arrays()
+    assert state_module._finite_kernel(arrays) and state_module._all_finite(arrays)
+    for k, a in enumerate(arrays):
+        for bad in (math.nan, math.inf):
+            broken = np.array(a, dtype=float)
+            broken.flat[broken.size // 2] = bad
+            trial = arrays[:k] + (broken,) + arrays[k + 1:]
+            assert not state_module._finite_kernel(trial)
+            assert not bool(np.isfinite(np.concatenate([np.ravel(x) for x in trial])).all())
