@@ -112,7 +112,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     config = ReproduceConfig(
         out=out, duration_s=args.duration, seed=args.seed, progress=not args.no_progress,
-        shields=args.shield,
+        shields=args.shield, plant=args.plant,
     )
     result = reproduce(config)
     span = f"first {args.duration:g} s" if args.duration else "until the task completes"
@@ -285,6 +285,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--duration", type=positive_seconds, metavar="SECONDS",
                      help="stop after this many simulated seconds (default: until the task "
                      "completes: the plan's 63 s, longer where the shield slows it, ~71 s)")
+    rep.add_argument("--plant", choices=("chain", "bullet"), default="chain",
+                     help="who integrates the robots: the compiled rigid chain, PyBullet "
+                     "stepping any period near a contact or a joint limit (default), or "
+                     "PyBullet at every 1 kHz step (~2x slower, the same numbers to ~1e-11)")
     rep.set_defaults(handler=cmd_reproduce)
 
     cmp_ = sub.add_parser(

@@ -157,6 +157,8 @@ class ReproduceConfig:
         progress: draw progress bars.
         shields: the runs by ``--shield`` name: "cbf" and "none" (the paper's figures)
             and, by default, "ssm".
+        plant: who integrates the paper fidelity's plant: "chain" (the default) or
+            "bullet" (PyBullet at every physics step; hri_envs.sim).
     """
 
     out: Path
@@ -164,6 +166,7 @@ class ReproduceConfig:
     seed: int = 0
     progress: bool = True
     shields: tuple[str, ...] = DEFAULT_SHIELDS
+    plant: str = "chain"
 
     def __post_init__(self) -> None:
         names = set(self.shields)
@@ -186,6 +189,7 @@ class ReproduceConfig:
             policy_hz=CONTROL_HZ,
             terminate_on_contact=False,
             max_episode_time=self.duration_s or SCENARIO_TIME_CAP_S,
+            plant=self.plant,
         )
 
 

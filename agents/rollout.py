@@ -51,6 +51,8 @@ class EnvConfig:
         max_episode_time: simulated seconds before truncation.
         render_mode: None or "rgb_array" (headless).
         camera: a ``hri_envs.sim.CameraSpec`` for rendering, or None for the default.
+        plant: who integrates the paper fidelity's plant, "chain" (the env's default) or
+            "bullet" (PyBullet at every physics step; hri_envs.sim).
     """
 
     shielded: bool
@@ -61,10 +63,15 @@ class EnvConfig:
     render_mode: str | None = None
     camera: Any = None
     shield: str = "cbf"
+    plant: str = "chain"
 
     def __post_init__(self) -> None:
         if self.shield not in SHIELD_KINDS:
             raise InputError(f"shield must be one of {SHIELD_KINDS}, got {self.shield!r}")
+        from hri_envs.sim import PLANTS  # (imports PyBullet, as make_env will)
+
+        if self.plant not in PLANTS:
+            raise InputError(f"plant must be one of {PLANTS}, got {self.plant!r}")
 
 
 def make_env(config: EnvConfig) -> gym.Env:
@@ -83,6 +90,7 @@ def make_env(config: EnvConfig) -> gym.Env:
             terminate_on_contact=config.terminate_on_contact,
             max_episode_time=config.max_episode_time,
             camera=config.camera,
+            plant=config.plant,
         )
     # timings: the reproduction reports the shield's time per tick from info["shield"]
     if not config.shielded:

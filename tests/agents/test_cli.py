@@ -298,6 +298,7 @@ def _bad_input_cases(tmp: Path) -> dict[str, list[str]]:
         "zero human steps": ["train-human", "--steps", "0", "--out", out],
         "unknown shield": ["compare", "--shield", "cbf,iso", "--out", out],
         "reproduce without cbf": ["reproduce", "--shield", "ssm,none", "--out", out],
+        "unknown plant": ["reproduce", "--plant", "euler", "--out", out],
     }
 
 
@@ -306,7 +307,8 @@ def _bad_input_cases(tmp: Path) -> dict[str, list[str]]:
     ["unknown policy", "missing model", "zero episodes", "negative duration",
      "unwritable out", "missing out", "no command", "unloadable model",
      "missing human model", "unknown algorithm", "zero timesteps", "too many envs",
-     "unknown fidelity", "zero human steps", "unknown shield", "reproduce without cbf"],
+     "unknown fidelity", "zero human steps", "unknown shield", "reproduce without cbf",
+     "unknown plant"],
 )
 def test_bad_input_is_one_line_and_exit_2(case, tmp_path):
     if case == "unloadable model":
@@ -392,3 +394,28 @@ def test_installed_script_reports_bad_input_in_one_line(tmp_path):
         "or the path of a stable-baselines3 model (.zip)"
     ]
     assert proc.stdout == ""
+
+
+def test_reproduce_with_pybullet_stepping_gives_the_same_numbers(tmp_path):
+    """`hri reproduce --plant bullet` (PyBullet at every physics step) and the default
+    compiled plant write the same summary for the first 5 s (the robots start at 3 s),
+    but for wall-clock times, to 1e-9 relative; the counts are equal."""
+    summaries = {}
+    for plant in ("chain", "bullet"):
+        out = tmp_path / plant
+        code, _, stderr = run_cli(["reproduce", "--out", str(out), "--duration", "5",
+                                   "--shield", "cbf,none", "--plant", plant, "--no-progress"])
+        assert code == 0, stderr
+        summaries[plant] = json.loads((out / "summary.json").read_text())
+    compared = 0
+    for run in ("shielded", "unshielded"):
+        for key, value in summaries["bullet"][run].items():
+            other = summaries["chain"][run][key]
+            if "time" in key and ("wall" in key or "_ms" in key):
+                continue
+            if isinstance(value, float):
+                assert other == pytest.approx(value, rel=1e-9, abs=1e-12, nan_ok=True), key
+            else:
+                assert other == value, key
+            compared += 1
+    assert compared > 20
