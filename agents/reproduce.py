@@ -25,6 +25,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -104,7 +105,7 @@ def acceleration_bounds(
         (qdd_min, qdd_max), each (N, J).
     """
     diag = np.diagonal(mass_matrix, axis1=1, axis2=2)  # (the numbers, no copy)
-    coupling = np.einsum("njk,nk->nj", mass_matrix, qdd) - diag * qdd
+    coupling = np.matmul(mass_matrix, qdd[..., None])[..., 0] - diag * qdd
     return (-tau_max - bias - coupling) / diag, (tau_max - bias - coupling) / diag
 
 
@@ -292,12 +293,21 @@ def tick_row(step: Step) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.nda
         "ssm_margin": info["ssm_margin"],
         "ssm_violation": int(info["ssm_violation_ticks"] > 0),
     }
-    for r in range(qdd.shape[0]):
-        for j, joint in enumerate(BASE_JOINTS):
-            row[f"qdd_{r}_{joint}"] = qdd[r, j]
-            row[f"qdd_min_{r}_{joint}"] = lo[r, j]
-            row[f"qdd_max_{r}_{joint}"] = hi[r, j]
+    values = (qdd.tolist(), lo.tolist(), hi.tolist())
+    for r, keys in enumerate(_qdd_keys(qdd.shape[0])):
+        for j, (k_qdd, k_min, k_max) in enumerate(keys):
+            row[k_qdd] = values[0][r][j]
+            row[k_min] = values[1][r][j]
+            row[k_max] = values[2][r][j]
     return row, qdd, lo, hi
+
+
+@lru_cache(maxsize=8)
+def _qdd_keys(n_robots: int) -> tuple[tuple[tuple[str, str, str], ...], ...]:
+    """The base-joint acceleration columns of tick_row, per robot and joint (built once:
+    the rows are built every tick)."""
+    return tuple(tuple((f"qdd_{r}_{joint}", f"qdd_min_{r}_{joint}", f"qdd_max_{r}_{joint}")
+                       for joint in BASE_JOINTS) for r in range(n_robots))
 
 
 def run_scenario(
