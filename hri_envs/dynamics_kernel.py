@@ -332,10 +332,10 @@ def plant_period(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic,
     the clipped computed torque M(q) qdd_ref + h(q, qd), formed from the M and h the
     plant needs anyway (the numbers of :func:`computed_torque` to rounding), the plant's
     acceleration qdd = M(q)^-1 (applied - C(q, qd) qd - g(q)) (M by the composite rigid
-    bodies, a Cholesky solve),
-    then qd += qdd dt, q += qd dt (semi-implicit Euler). q, qd (N, n) are advanced in
-    place; ``torques`` holds the last step's, ``saturated`` counts the clipped joints
-    and ``qd_peak`` (N, n) the largest |qd| of each joint over the period.
+    bodies, a Cholesky solve), then qd += qdd dt, q += qd dt (semi-implicit Euler).
+    q, qd (N, n) are advanced in place; ``torques`` holds the last step's,
+    ``saturated`` counts the clipped joints and ``qd_peak`` (N, n) the largest |qd| of
+    each joint over the period.
 
     Returns 0, or k + 1 when at the start of step k (k = n_steps: the end) a joint
     lay within ``limit_margin`` of a URDF limit q_lo, q_hi or moved faster than
@@ -369,8 +369,8 @@ def plant_period(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic,
             _mass_crba(rot, pos, axis, prismatic, mass, com, inertia, big_m, comp)
             for j in range(n):  # the computed torque M qdd_ref + h (+ F qd), clipped
                 t = h0[j]
-                for k in range(n):
-                    t += big_m[j, k] * qdd_ref[r, k]
+                for i in range(n):
+                    t += big_m[j, i] * qdd_ref[r, i]
                 felt = friction[j] * qd[r, j]
                 t += felt
                 c = min(max(t, -tau_max[j]), tau_max[j])
