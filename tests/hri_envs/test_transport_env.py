@@ -121,6 +121,36 @@ def test_gymnasium_env_checker_passes_without_warnings():
     env.close()
 
 
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_make_vec_runs_shielded_envs_side_by_side(mode):
+    """gym.make_vec in both of Gymnasium's modes, each sub-env behind the CBF shield:
+    batched observations and rewards, per-env info, and each sub-env the very episode
+    of a single env with the same seed (async: one process per env, as N cores need)."""
+    from shields import CBFShield
+
+    kwargs = {"policy_hz": 10.0, "max_episode_time": 5.0, "human_jitter": (1.0, 0.2)}
+    envs = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode=mode, wrappers=[CBFShield],
+                        **kwargs)
+    single = CBFShield(gym.make(ENV_ID, **kwargs))
+    try:
+        obs, _ = envs.reset(seed=3)
+        assert obs.shape == (2, *single.observation_space.shape)
+        action = np.full((2, N_ACTION), 0.1, dtype=np.float32)
+        for _ in range(4):
+            obs, reward, terminated, truncated, info = envs.step(action)
+        assert reward.shape == (2,) and info["safety_field"].shape == (2,)
+        for k in range(2):  # Gymnasium seeds sub-env k with seed + k
+            ref, _ = single.reset(seed=3 + k)
+            for _ in range(4):
+                ref, ref_reward, *_ = single.step(action[k])
+            np.testing.assert_array_equal(obs[k], ref)
+            assert reward[k] == ref_reward
+        assert not np.array_equal(obs[0], obs[1])  # the jitter differs: two episodes
+    finally:
+        envs.close()
+        single.close()
+
+
 def test_human_render_mode_without_a_display_warns_once_and_renders_nothing(monkeypatch):
     monkeypatch.setattr(sim, "_display_available", lambda: False)
     with pytest.warns(HeadlessGuiWarning) as record:
