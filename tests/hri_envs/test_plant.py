@@ -236,3 +236,46 @@ def test_a_bad_plant_is_named():
         _world("euler")
     with pytest.raises(ConfigurationError, match="plant must be one of"):
         CooperativeTransportEnv(plant="euler")
+
+
+def _pushed_run(plant: str, steps: int, perturb: float = 0.0) -> tuple[np.ndarray, dict]:
+    """An unshielded episode at 10 Hz whose policy pushes every action to +-1 (joints
+    into their limits, periods handed to PyBullet), joint states per step."""
+    env = CooperativeTransportEnv(policy_hz=10.0, terminate_on_contact=False,
+                                  max_episode_time=60.0, plant=plant)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    sim = env.core.sim
+    if perturb:  # a start 1e-15 away: how far the dynamics alone carry rounding
+        q, qd = sim.joint_state()
+        qd[0, 3] += perturb
+        sim.reset_robots(q, qd)
+        env.core._refresh(np.zeros((3, 8)))
+    rows = []
+    try:
+        for _ in range(steps):
+            action = rng.choice([-1.0, 1.0], env.action_space.shape).astype(np.float32)
+            info = env.step(action)[4]
+            rows.append(np.concatenate([info["joint_positions"].ravel(),
+                                        info["joint_velocities"].ravel()]))
+        return np.array(rows), dict(sim.plant_periods)
+    finally:
+        env.close()
+
+
+def test_with_every_joint_pushed_the_chain_world_stays_on_pybullets(monkeypatch):
+    """A policy slamming every joint into its limits, unshielded: most periods go to
+    PyBullet (its limit constraints act), some are the chain's, and the chain world
+    stays as close to the PyBullet world as a PyBullet world started 1e-15 away does
+    (the dynamics amplify rounding alike: ~1e-10 after 6 s). The control: a chain plant
+    that ignored the limits (no hand-back) leaves PyBullet's world at once."""
+    steps = 60
+    ref, _ = _pushed_run("bullet", steps)
+    nudged, _ = _pushed_run("bullet", steps, perturb=1e-15)
+    chain, periods = _pushed_run("chain", steps)
+    assert periods["chain"] > 0 and periods["bullet"] > periods["chain"]
+    spread = np.abs(nudged - ref).max()
+    assert np.abs(chain - ref).max() <= 20.0 * spread + 1e-12
+    monkeypatch.setattr("hri_envs.sim.LIMIT_MARGIN", -1e9)  # the control: limits ignored
+    blind, _ = _pushed_run("chain", steps)
+    assert np.abs(blind - ref).max() > 1e-3
