@@ -329,13 +329,14 @@ def plant_period(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic,
                  saturated, qd_peak):
     """``n_steps`` physics steps of the paper loop with the plant integrated here, as
     PyBullet integrates it where no contact or joint limit acts (hri_envs.sim): per step
-    the clipped computed torque M(q) qdd_ref + h(q, qd), formed from the M and h the
-    plant needs anyway (the numbers of :func:`computed_torque` to rounding), the plant's
-    acceleration qdd = M(q)^-1 (applied - C(q, qd) qd - g(q)) (M by the composite rigid
-    bodies, a Cholesky solve), then qd += qdd dt, q += qd dt (semi-implicit Euler).
-    q, qd (N, n) are advanced in place; ``torques`` holds the last step's,
-    ``saturated`` counts the clipped joints and ``qd_peak`` (N, n) the largest |qd| of
-    each joint over the period.
+    the clipped computed torque of :func:`computed_torque` (the same numbers), the
+    plant's acceleration M(q)^-1 (applied - C(q, qd) qd - g(q)), then qd += qdd dt,
+    q += qd dt (semi-implicit Euler). Where no joint of a robot is clipped, the applied
+    torque is M qdd_ref + C qd + g, so that acceleration is qdd_ref itself (PyBullet's
+    forward dynamics give it to ~1e-15); where one is, it is solved for (M by the
+    composite rigid bodies, a Cholesky solve). q, qd (N, n) are advanced in place;
+    ``torques`` holds the last step's, ``saturated`` counts the clipped joints and
+    ``qd_peak`` (N, n) the largest |qd| of each joint over the period.
 
     Returns 0, or k + 1 when at the start of step k (k = n_steps: the end) a joint
     lay within ``limit_margin`` of a URDF limit q_lo, q_hi or moved faster than
@@ -344,6 +345,8 @@ def plant_period(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic,
     n_rob, n = q.shape
     rot = np.empty((n, 3, 3))
     pos = np.empty((n, 3))
+    tau = np.empty(n)
+    applied = np.empty(n)
     h0 = np.empty(n)
     rhs = np.empty(n)
     qdd = np.empty(n)
@@ -364,21 +367,28 @@ def plant_period(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic,
             return 0
         for r in range(n_rob):
             _frames(q[r], rot0, pos0, axis, prismatic, rot, pos)
-            _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], rest, gravity, h0,
-                 work)
-            _mass_crba(rot, pos, axis, prismatic, mass, com, inertia, big_m, comp)
-            for j in range(n):  # the computed torque M qdd_ref + h (+ F qd), clipped
-                t = h0[j]
-                for i in range(n):
-                    t += big_m[j, i] * qdd_ref[r, i]
+            _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], qdd_ref[r], gravity,
+                 tau, work)
+            clipped = False
+            for j in range(n):  # computed_torque's clip, in its order
                 felt = friction[j] * qd[r, j]
-                t += felt
+                t = tau[j] + felt
                 c = min(max(t, -tau_max[j]), tau_max[j])
                 if c != t:
                     saturated[r, j] += 1
+                    clipped = True
                 torques[r, j] = c
-                rhs[j] = (c - felt) - h0[j]
-            _solve_spd(big_m, rhs, qdd)
+                applied[j] = c - felt
+            if clipped:  # the plant's acceleration M^-1 (applied - C qd - g)
+                _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], rest, gravity,
+                     h0, work)
+                _mass_crba(rot, pos, axis, prismatic, mass, com, inertia, big_m, comp)
+                for j in range(n):
+                    rhs[j] = applied[j] - h0[j]
+                _solve_spd(big_m, rhs, qdd)
+            else:  # applied = M qdd_ref + C qd + g: the plant's acceleration is qdd_ref
+                for j in range(n):
+                    qdd[j] = qdd_ref[r, j]
             for j in range(n):
                 v = qd[r, j] + qdd[j] * dt
                 qd[r, j] = v

@@ -23,16 +23,18 @@ one PyBullet call per robot and quantity.
 Fidelity (``fidelity=``): ``"paper"`` (the default, and what ``hri reproduce`` runs)
 steps that loop at ``physics_hz``. Who integrates its plant is ``plant=``. With
 ``"chain"`` (the default) the compiled rigid chain does (dynamics_kernel.plant_period):
-the plant's acceleration M^-1 (tau - C qd - g) from the URDF's chain, then qd += qdd dt,
-q += qd dt, which is PyBullet's own step to ~1e-15 wherever PyBullet adds nothing: no
-contact and no joint limit acting (PyBullet's joint motors are off, its damping zero).
+the plant's acceleration M^-1 (tau - C qd - g) from the URDF's chain (qdd_ref itself
+where no torque of a robot is clipped, since then tau = M qdd_ref + C qd + g), then
+qd += qdd dt, q += qd dt, which is PyBullet's own step to ~1e-15 wherever PyBullet adds
+nothing: no contact and no joint limit acting (its joint motors are off, its damping
+zero).
 A period goes to PyBullet instead when a joint is within LIMIT_MARGIN of a URDF limit or
 faster than PLANT_SPEED_CAP at the start of any of its steps, or when the robots' hulls
 at the period's start (sim_kernels.contact_free) do not keep every robot CONTACT_MARGIN
 from the others and from the floor by more than the period's joint speeds can carry
 any point. So PyBullet still decides every contact and every limit, and the cost of a
 period falls from ~70 us a physics step (PyBullet's stepping, its state reads and
-torque writes) to ~10. ``"bullet"`` steps PyBullet at every physics step, the reference
+torque writes) to ~4. ``"bullet"`` steps PyBullet at every physics step, the reference
 the tests hold the chain to (tests/hri_envs/test_plant.py). ``"ideal"`` is the
 ideal-actuator mode for training: once per control period the torque M qdd_ref + h
 of the period's start is clipped to the limits exactly as above; the acceleration
