@@ -15,6 +15,7 @@ import subprocess
 import sys
 import warnings
 import weakref
+from contextlib import contextmanager
 from pathlib import Path
 
 import matplotlib.image
@@ -403,16 +404,26 @@ def _a_robot_near_the_human(core: TransportCore, points: np.ndarray,
     return q
 
 
+@contextmanager
+def _core_by_the_human(fidelity: str = "paper"):
+    """A reset core (seed 0) and its human's points, for _a_robot_near_the_human; closed
+    after the block."""
+    core = TransportCore(fidelity=fidelity)
+    try:
+        core.reset(np.random.default_rng(0))
+        yield core, core.human_state.positions
+    finally:
+        core.close()
+
+
 def test_pruned_distance_equals_every_pair_query_exactly():
     """min_human_robot_distance with the link frames queries a few (bone, link) pairs,
     posing only their capsules in PyBullet; its value must be the very number of the
     query over every (bone, robot) pair with every capsule posed."""
     from hri_envs.kinematics import forward_kinematics
 
-    core = TransportCore()
-    try:
-        core.reset(np.random.default_rng(0))
-        sim, points = core.sim, core.human_state.positions
+    with _core_by_the_human() as (core, points):
+        sim = core.sim
         rng = np.random.default_rng(1)
         close = lazy = 0
         for _ in range(120):
@@ -427,8 +438,6 @@ def test_pruned_distance_equals_every_pair_query_exactly():
             close += every < 0.3
         assert close > 20  # contacts and near misses are covered
         assert lazy > 100  # and the pruned queries left capsules unposed
-    finally:
-        core.close()
 
 
 def test_ideal_robots_sent_lazily_give_the_eager_distance():
@@ -438,10 +447,8 @@ def test_ideal_robots_sent_lazily_give_the_eager_distance():
     integrated joints afterwards. Control: before the query PyBullet's joints are stale."""
     from hri_envs.kinematics import forward_kinematics
 
-    core = TransportCore(fidelity="ideal")
-    try:
-        core.reset(np.random.default_rng(0))
-        sim, points = core.sim, core.human_state.positions
+    with _core_by_the_human("ideal") as (core, points):
+        sim = core.sim
         rng = np.random.default_rng(3)
         stale = lazy = 0
         for _ in range(60):
@@ -461,8 +468,6 @@ def test_ideal_robots_sent_lazily_give_the_eager_distance():
                 np.testing.assert_array_equal([s[1] for s in states], qd_r)
         assert stale == 60  # the control: without the query PyBullet lags
         assert lazy > 10  # and the pruned queries left robots unsent
-    finally:
-        core.close()
 
 
 def test_a_load_pose_reaches_pybullet_when_rendered_or_copied(world):
