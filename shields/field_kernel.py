@@ -9,10 +9,12 @@ dot products, so the two agree to rounding (~1e-13 relative), not bit for bit.
 
 Laid out for SIMD, one segment at a time: the tau ends of every (human point, piece)
 come from one vectorised loop over the points (asinh), the chunks of all of them are
-gathered into flat arrays, sinh and cosh at every node from one loop over the chunks
-(the addition formulas: the chunk centre's from exp, or its series below 1/2 where
-e^x - e^-x cancels; the offsets' from their series), and each variant's integrands
-from one loop per node over the chunks, tanh through exp. The transcendental functions
+gathered into flat arrays, s, cosh and 1 / cosh at every node from one loop over the
+chunks (sinh and cosh by the addition formulas: the chunk centre's from exp, or its
+series below 1/2 where e^x - e^-x cancels; the offsets' from their series), shared by
+every variant, and each variant's integrands from one loop per node (or symmetric pair
+of nodes) over the chunks, tanh through exp. Chunks of segments at rest (m = m' = 0)
+get a loop without tanh. The transcendental functions
 are shields.simd_math's (no libm call, so LLVM vectorises these loops; numba has no
 vector libm without Intel's SVML); error_model="numpy" keeps divisions free of the
 zero checks that would stop it. A ~3000-node field is then a few passes over arrays
@@ -93,11 +95,12 @@ def _asinh_all(z, n, inv_width, u):
 
 
 @njit(**_OPTS)
-def _node_sinh_cosh(c_lo, c_hi, n_c, width, xh, centre_sh, centre_ch, sh, ch):
-    """sinh and cosh of tau at every node of the chunks: centre 0.5 width (lo + hi),
-    offsets (hi - lo) xh[n], by the addition formulas (each loop over the chunks). The
-    Gauss nodes are symmetric (xh[n_n - 1 - n] = -xh[n]): sinh is odd and cosh even in
-    the offset, so half the nodes' series serve both."""
+def _node_points(c_lo, c_hi, n_c, width, xh, b_c, s_c, centre_sh, centre_ch, s_n, ch, sech):
+    """s, cosh(tau) and its inverse at every node of the chunks (what every variant's
+    integrands share): tau's centre 0.5 width (lo + hi) and offsets (hi - lo) xh[n],
+    sinh and cosh by the addition formulas (each loop over the chunks), s = s* + b sinh.
+    The Gauss nodes are symmetric (xh[n_n - 1 - n] = -xh[n]): sinh is odd and cosh even
+    in the offset, so half the nodes' series serve both."""
     n_n = xh.shape[0]
     for c in range(n_c):
         centre_sh[c], centre_ch[c] = sm.sinh_cosh(0.5 * width * (c_lo[c] + c_hi[c]))
@@ -108,17 +111,61 @@ def _node_sinh_cosh(c_lo, c_hi, n_c, width, xh, centre_sh, centre_ch, sh, ch):
             s_o, c_o = _sinh_cosh_series((c_hi[c] - c_lo[c]) * xn)
             sc, cc = centre_sh[c] * c_o, centre_ch[c] * c_o
             ss, cs = centre_sh[c] * s_o, centre_ch[c] * s_o
-            sh[n, c] = sc + cs
-            ch[n, c] = cc + ss
-            sh[m, c] = sc - cs  # offset -x: s_o -> -s_o
-            ch[m, c] = cc - ss
+            ch_n, ch_m = cc + ss, cc - ss  # offset -x: s_o -> -s_o
+            s_n[n, c] = (sc + cs) * b_c[c] + s_c[c]
+            s_n[m, c] = (sc - cs) * b_c[c] + s_c[c]
+            ch[n, c], ch[m, c] = ch_n, ch_m
+            sech[n, c], sech[m, c] = 1.0 / ch_n, 1.0 / ch_m
+
+
+@njit(**_OPTS, inline="always")
+def _fast_node(s, chn, sech, h, inv_h, rho0, rho1, rho2):
+    """One node's six terms of _nodes_fast (m = 1): f cosh, ddot cosh, sech^2(ddot)
+    times 1, s, s^2 and ddot^2 (d = h cosh: ddot = (rho(s) / h) sech)."""
+    g = ((s * rho2 + rho1) * s + rho0) * inv_h  # ddot cosh
+    ddot = g * sech
+    t = _tanh(ddot)
+    q = 1.0 - t * t
+    return (t + chn * h) * chn, g, q, q * s, q * s * s, q * ddot * ddot
 
 
 @njit(**_OPTS)
-def _nodes_fast(sh, ch, wn, c0, c1, b_c, s_c, h_c, rho0, rho1, rho2, out):
+def _nodes_fast(s_n, ch, sech, wn, c0, c1, h_c, inv_h, rho0, rho1, rho2, out):
     """The node sums of the fast chunks c0 <= c < c1 (m = 1) into out (9, chunks): f ch,
     ddot ch, the moments of sech^2 (s^0, s^1, s^2) and of sech^2 ddot^2
-    (field_quadrature._integrate's rows before the chunk weight), and zeros."""
+    (field_quadrature._integrate's rows before the chunk weight), and zeros.
+
+    A symmetric pair of nodes (the same weight) per pass: half the read-modify-writes of
+    out, and two independent chains of exp for the lanes to overlap. The middle node of
+    an odd rule is its own pair at half weight (exact: w / 2 (x + x) = w x)."""
+    base = np.uint64(c0)  # unsigned indices: no wraparound test, so LLVM vectorises
+    n_n = wn.shape[0]
+    for k in range(9):
+        for i in range(c1 - c0):
+            out[k, base + np.uint64(i)] = 0.0
+    for n in range((n_n + 1) // 2):
+        m = n_n - 1 - n
+        w = wn[n] * (0.5 if m == n else 1.0)
+        for i in range(c1 - c0):
+            c = base + np.uint64(i)
+            h, ih, r0, r1, r2 = h_c[c], inv_h[c], rho0[c], rho1[c], rho2[c]
+            a0, a1, a2, a3, a4, a5 = _fast_node(s_n[n, c], ch[n, c], sech[n, c], h, ih,
+                                                r0, r1, r2)
+            b0, b1, b2, b3, b4, b5 = _fast_node(s_n[m, c], ch[m, c], sech[m, c], h, ih,
+                                                r0, r1, r2)
+            out[0, c] += w * (a0 + b0)
+            out[1, c] += w * (a1 + b1)
+            out[2, c] += w * (a2 + b2)
+            out[3, c] += w * (a3 + b3)
+            out[4, c] += w * (a4 + b4)
+            out[5, c] += w * (a5 + b5)
+
+
+@njit(**_OPTS)
+def _nodes_still(s_n, ch, wn, c0, c1, h_c, inv_h, rho0, rho1, rho2, f_min, out):
+    """The node sums of the chunks c0 <= c < c1 of segments at rest (m = m' = 0: f = d +
+    f_min and fdot = ddot, no tanh) into out (9, chunks): f ch and ddot ch, then zeros,
+    the very numbers _nodes_mixed gives these chunks."""
     base = np.uint64(c0)  # unsigned indices: no wraparound test, so LLVM vectorises
     for k in range(9):
         for i in range(c1 - c0):
@@ -127,23 +174,34 @@ def _nodes_fast(sh, ch, wn, c0, c1, b_c, s_c, h_c, rho0, rho1, rho2, out):
         w = wn[n]
         for i in range(c1 - c0):
             c = base + np.uint64(i)
+            s = s_n[n, c]
             chn = ch[n, c]
-            s = sh[n, c] * b_c[c] + s_c[c]
-            d = chn * h_c[c]
-            ddot = ((s * rho2[c] + rho1[c]) * s + rho0[c]) / d
-            t = _tanh(ddot)
-            sech = w * (1.0 - t * t)
-            out[0, c] += w * ((t + d) * chn)
-            out[1, c] += w * (ddot * chn)
-            out[2, c] += sech
-            out[3, c] += sech * s
-            out[4, c] += sech * s * s
-            out[5, c] += sech * ddot * ddot
+            out[0, c] += w * ((chn * h_c[c] + f_min) * chn)
+            out[1, c] += w * (((s * rho2[c] + rho1[c]) * s + rho0[c]) * inv_h[c])
+
+
+@njit(**_OPTS, inline="always")
+def _mixed_node(s, chn, sech, h, inv_h, rho0, rho1, rho2, lo, hi, f_min, vv0, vv1, vv2):
+    """One node's terms of _nodes_mixed: those of _fast_node, gated by m(x) (eq. 15),
+    and c2 = m'(x) / x (alpha2 - f_min) cosh / M_D."""
+    g = ((s * rho2 + rho1) * s + rho0) * inv_h  # ddot cosh
+    ddot = g * sech
+    t = _tanh(ddot)
+    x2 = min(max((s * vv0 + vv1) * s + vv2, lo), hi)
+    xs = math.sqrt(x2)
+    mm = ((x2 * M_C5 + M_C3) + M_C4 * xs) * x2 * xs  # m (eq. 15)
+    t_m = t - f_min
+    d = chn * h
+    f_gated = ((t + d) - (1.0 - mm) * t_m) * chn
+    f_val = (d + f_min) * chn if hi == 0.0 else f_gated
+    q = (1.0 - t * t) * mm
+    c2 = (xs - 1.0) * (xs - 1.0) * xs * t_m * chn
+    return f_val, g, q, q * s, q * s * s, q * ddot * ddot, c2
 
 
 @njit(**_OPTS)
-def _nodes_mixed(sh, ch, wn, c0, c1, b_c, s_c, h_c, rho0, rho1, rho2, kind_lim, f_min, vvc,
-                 c2_nodes, out):
+def _nodes_mixed(s_n, ch, sech, wn, c0, c1, h_c, inv_h, rho0, rho1, rho2, kind_lim, f_min,
+                 vvc, c2_nodes, out):
     """The node sums of cut segments' chunks c0 <= c < c1, each of its kind (still: m = 0;
     slow: m(x) of eq. 15; fast: m = 1), into out (9, chunks): the six of _nodes_fast,
     then the moments (s^0, s^1, s^2) of c2 = m'(x) / x (alpha2 - f_min) cosh, over M_D.
@@ -151,7 +209,8 @@ def _nodes_mixed(sh, ch, wn, c0, c1, b_c, s_c, h_c, rho0, rho1, rho2, kind_lim, 
     the bounds that x^2 = |pdot|^2 / m_h^2 is clamped to, (0, 1) slow, (1, 1) fast
     (x = 1: m = 1, m' = 0 exactly), (0, 0) still (m = m' = 0; f = d + f_min).
     c2 is kept per node (c2_nodes) and its moments summed in a second loop: LLVM
-    vectorises a loop with at most 7 accumulated rows (its runtime alias checks)."""
+    vectorises a loop with at most 7 accumulated rows (its runtime alias checks). One
+    node per pass: with two, the loop is no longer vectorised."""
     base = np.uint64(c0)  # unsigned indices: no wraparound test, so LLVM vectorises
     for k in range(9):
         for i in range(c1 - c0):
@@ -160,31 +219,21 @@ def _nodes_mixed(sh, ch, wn, c0, c1, b_c, s_c, h_c, rho0, rho1, rho2, kind_lim, 
         w = wn[n]
         for i in range(c1 - c0):
             c = base + np.uint64(i)
-            chn = ch[n, c]
-            s = sh[n, c] * b_c[c] + s_c[c]
-            d = chn * h_c[c]
-            ddot = ((s * rho2[c] + rho1[c]) * s + rho0[c]) / d
-            t = _tanh(ddot)
-            x2 = min(max((s * vvc[0, c] + vvc[1, c]) * s + vvc[2, c], kind_lim[0, c]),
-                     kind_lim[1, c])
-            xs = math.sqrt(x2)
-            mm = ((x2 * M_C5 + M_C3) + M_C4 * xs) * x2 * xs  # m (eq. 15)
-            t_m = t - f_min
-            f_gated = ((t + d) - (1.0 - mm) * t_m) * chn
-            f_val = (d + f_min) * chn if kind_lim[1, c] == 0.0 else f_gated
-            sech = w * ((1.0 - t * t) * mm)
-            c2 = w * ((xs - 1.0) * (xs - 1.0) * xs * t_m * chn)
-            out[0, c] += w * f_val
-            out[1, c] += w * (ddot * chn)
-            out[2, c] += sech
-            out[3, c] += sech * s
-            out[4, c] += sech * s * s
-            out[5, c] += sech * ddot * ddot
-            c2_nodes[n, c] = c2
+            a0, a1, a2, a3, a4, a5, a6 = _mixed_node(
+                s_n[n, c], ch[n, c], sech[n, c], h_c[c], inv_h[c], rho0[c], rho1[c],
+                rho2[c], kind_lim[0, c], kind_lim[1, c], f_min, vvc[0, c], vvc[1, c],
+                vvc[2, c])
+            out[0, c] += w * a0
+            out[1, c] += w * a1
+            out[2, c] += w * a2
+            out[3, c] += w * a3
+            out[4, c] += w * a4
+            out[5, c] += w * a5
+            c2_nodes[n, c] = w * a6
     for n in range(wn.shape[0]):
         for i in range(c1 - c0):
             c = base + np.uint64(i)
-            s = sh[n, c] * b_c[c] + s_c[c]
+            s = s_n[n, c]
             c2 = c2_nodes[n, c]
             out[6, c] += c2
             out[7, c] += c2 * s
@@ -235,7 +284,8 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
 
     Chunks come in three blocks: A, the one fast piece of every uncut segment; B, that
     of every cut segment (for the ungated variants); C, the speed pieces of the cut
-    segments (for the gated ones). Within a block, by segment, human point, piece.
+    segments (for the gated ones), those of segments at rest first (their integrands
+    need no tanh). Within a block, by segment, human point, piece.
     """
     n_r, n_l, n_o, n_n = p0.shape[0], p0.shape[1], hp.shape[0], x.shape[0]
     n_v = hv.shape[0]
@@ -398,8 +448,13 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
             c_start[1, si] = n_c
             n_c += c_count[1, si]
     end_b = n_c
-    for si in range(n_s):  # block C
-        if cut[si]:
+    for si in range(n_s):  # block C: first the segments at rest (one still piece)
+        if cut[si] and n_pc0[si] == 1 and kind0[si, 0] == 0:
+            c_start[0, si] = n_c
+            n_c += c_count[0, si]
+    end_s = n_c
+    for si in range(n_s):  # then the other cut ones
+        if cut[si] and not (n_pc0[si] == 1 and kind0[si, 0] == 0):
             c_start[0, si] = n_c
             n_c += c_count[0, si]
     c_lo = np.empty(n_c)
@@ -435,16 +490,23 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
                         s_c[k_c] = s_star[o + j]
                         h_c[k_c] = h_p[o + j]
                         rho2_c[k_c] = sq[si, 14]
-                        vvc[0, k_c], vvc[1, k_c], vvc[2, k_c] = sq[si, 15], sq[si, 16], \
-                            sq[si, 17]
+                        vvc[0, k_c], vvc[1, k_c], vvc[2, k_c] = sq[si, 15], sq[si, 16], sq[si, 17]
                         kind_lim[0, k_c] = 1.0 if kd == 2 else 0.0
                         kind_lim[1, k_c] = 0.0 if kd == 0 else 1.0
                         k_c += 1
-    sh = np.empty((n_n, n_c))
+    s_n = np.empty((n_n, n_c))
     ch = np.empty((n_n, n_c))
+    sech = np.empty((n_n, n_c))
     centre_sh = np.empty(n_c)
     centre_ch = np.empty(n_c)
-    _node_sinh_cosh(c_lo, c_hi, n_c, width, xh, centre_sh, centre_ch, sh, ch)
+    _node_points(c_lo, c_hi, n_c, width, xh, b_c, s_c, centre_sh, centre_ch, s_n, ch, sech)
+    inv_h = np.empty(n_c)
+    wt_c = np.empty(n_c)  # ds = b cosh(tau) dtau: a chunk's node sums times this
+    wd_c = np.empty(n_c)  # ds / d = dtau / |e|
+    for c in range(n_c):
+        inv_h[c] = 1.0 / h_c[c]
+        wt_c[c] = (c_hi[c] - c_lo[c]) * b_c[c]
+        wd_c[c] = wt_c[c] * inv_h[c]
     # ---- each variant's node sums over its blocks (gated: A and C, ungated: A and B),
     # reused from its twin where the twin ran the same ones
     sums = np.empty((n_v, 9, n_c))
@@ -454,12 +516,13 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
     n_nodes = 0
     for v in range(n_v):
         tw = twin[v]
-        blocks = ((0, end_a), (end_b, n_c)) if gated[v] else ((0, end_a), (end_a, end_b))
-        for blk in range(2):
+        blocks = ((0, end_a), (end_b, end_s), (end_s, n_c)) if gated[v] else \
+            ((0, end_a), (end_a, end_b), (end_b, end_b))
+        for blk in range(3):
             c0, c1 = blocks[blk]
             if c1 <= c0:
                 continue
-            # the twin ran block A, and block B / C if it is as gated as v
+            # the twin ran block A, and blocks B / C if it is as gated as v
             if tw < v and (blk == 0 or gated[tw] == gated[v]):
                 for k in range(9):
                     for c in range(c0, c1):
@@ -469,10 +532,13 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
                 rho0_c[c] = coef[v, 0, c_pair[c]]
                 rho1_c[c] = coef[v, 1, c_pair[c]]
             if gated[v] and blk == 1:
-                _nodes_mixed(sh, ch, wn, c0, c1, b_c, s_c, h_c, rho0_c, rho1_c, rho2_c,
+                _nodes_still(s_n, ch, wn, c0, c1, h_c, inv_h, rho0_c, rho1_c, rho2_c, f_min,
+                             sums[v])
+            elif gated[v] and blk == 2:
+                _nodes_mixed(s_n, ch, sech, wn, c0, c1, h_c, inv_h, rho0_c, rho1_c, rho2_c,
                              kind_lim, f_min, vvc, c2_nodes, sums[v])
             else:
-                _nodes_fast(sh, ch, wn, c0, c1, b_c, s_c, h_c, rho0_c, rho1_c, rho2_c,
+                _nodes_fast(s_n, ch, sech, wn, c0, c1, h_c, inv_h, rho0_c, rho1_c, rho2_c,
                             sums[v])
     # ---- per variant and segment: the pair sums, the moments over j, the weights
     pair = np.empty((n_o, 8))  # pf, pw, c1_0..2, c2_0..2 of every human point
@@ -487,17 +553,16 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
                 si = r * n_l + seg_l
                 ps = 0 if cut[si] and gated[v] else 1
                 cut_count += 1 if ps == 0 else 0
-                c0 = c_start[ps, si]
-                c1 = c0 + c_count[ps, si]
-                node_count += n_n * (c1 - c0)
                 acc2 = sq[si, 9] * sq[si, 9] + sq[si, 10] * sq[si, 10] + sq[si, 11] * sq[si, 11]
                 pair[:] = 0.0
                 sv = sums[v]
                 o = si * n_o
+                c0 = c_start[ps, si]
+                c1 = c0 + c_count[ps, si]
+                node_count += n_n * (c1 - c0)
                 for c in range(c0, c1):
                     j = c_pair[c] - o
-                    wt = (c_hi[c] - c_lo[c]) * b_c[c]  # ds = b cosh(tau) dtau
-                    wd = wt / h_c[c]  # ds / d = dtau / |e|
+                    wt, wd = wt_c[c], wd_c[c]
                     sm0 = sv[2, c] * wd
                     sm1 = sv[3, c] * wd
                     sm2 = sv[4, c] * wd

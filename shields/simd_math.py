@@ -5,7 +5,7 @@ SVML no loop that calls them is vectorised. These are branch-free (selects only)
 call nothing, so a loop over them runs on SIMD lanes. Accuracy within 2 ulp of the
 correctly rounded result on the ranges the field kernel uses (tests/shields/
 test_simd_math.py holds them to numpy): exp by Cody-Waite reduction and a degree-13
-Taylor polynomial, log by fdlibm's reduction and polynomial, asinh by fdlibm's
+Taylor polynomial (Estrin's form), log by fdlibm's reduction and polynomial, asinh by fdlibm's
 formulas through that log, sinh and cosh by their Taylor series below 1/2 and from
 exp above. Compiled with the caller (inline), no fastmath: the reductions rely on
 exact IEEE rounding.
@@ -63,26 +63,28 @@ def _as_bits(typingctx, x):
 _MAGIC_BITS = int(np.float64(MAGIC).view(np.int64))
 
 
+# 1 / k! for k = 2 .. 13: e^r = 1 + r + r^2 (E2 + E3 r + ... + E13 r^11)
+E2, E3, E4, E5, E6, E7, E8, E9, E10, E11, E12, E13 = (1.0 / math.factorial(k)
+                                                      for k in range(2, 14))
+
+
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def exp(x: float) -> float:
-    """e^x for |x| <= EXP_MAX (clamped), within 2 ulp."""
+    """e^x for |x| <= EXP_MAX (clamped), within 2 ulp.
+
+    The degree-13 polynomial in Estrin's form (pairs, then powers r^2, r^4, r^8): its
+    longest chain of dependent operations is 6 deep instead of Horner's 13, and the
+    field kernel's node loops wait on that chain (their lanes are independent)."""
     x = min(max(x, -EXP_MAX), EXP_MAX)
     t = x * LOG2E + MAGIC  # k = the nearest integer to x / ln 2, in t's low bits
     k = t - MAGIC
     r = (x - k * LN2_HI) - k * LN2_LO  # |r| <= 0.347
-    p = 1.0 / 6227020800.0
-    p = p * r + 1.0 / 479001600.0
-    p = p * r + 1.0 / 39916800.0
-    p = p * r + 1.0 / 3628800.0
-    p = p * r + 1.0 / 362880.0
-    p = p * r + 1.0 / 40320.0
-    p = p * r + 1.0 / 5040.0
-    p = p * r + 1.0 / 720.0
-    p = p * r + 1.0 / 120.0
-    p = p * r + 1.0 / 24.0
-    p = p * r + 1.0 / 6.0
-    p = p * r + 0.5
-    p = p * r * r + r  # r + r^2 / 2 + ...: the small part first
+    r2 = r * r
+    r4 = r2 * r2
+    q0 = (E2 + E3 * r) + (E4 + E5 * r) * r2
+    q1 = (E6 + E7 * r) + (E8 + E9 * r) * r2
+    q2 = (E10 + E11 * r) + (E12 + E13 * r) * r2
+    p = ((q0 + q1 * r4) + q2 * (r4 * r4)) * r2 + r  # r + r^2 / 2 + ...: the small part first
     return (1.0 + p) * _as_float((_as_bits(t) - _MAGIC_BITS + 1023) << 52)
 
 

@@ -93,8 +93,12 @@ def test_kernel_handles_degenerate_segments_and_contact():
     np.testing.assert_allclose(new.value, ref.value, rtol=1e-8)
 
 
-def test_batched_fields_equal_single_calls_bit_for_bit():
-    cfg = random_config(np.random.default_rng(11), n=3, n_seg=8, n_o=15, v_max=0.3)
+@pytest.mark.parametrize("still", [(), (1,)])
+def test_batched_fields_equal_single_calls_bit_for_bit(still):
+    """Robots moving around m_h, and one of them at rest (its chunks a block of their
+    own in the gated pass)."""
+    cfg = random_config(np.random.default_rng(11), n=3, n_seg=8, n_o=15, v_max=0.3,
+                        still=still)
     p0, p1, v0, v1, _, _, hp, hv, ha = cfg
     zero = np.zeros_like(hv)
     variants = ((hv, ha, True), (zero, zero, True), (zero, zero, False))
