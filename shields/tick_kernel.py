@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numba import njit, types
 
-from shields.tick_basis import CONDITION_FLOOR, null_bases
+from shields.tick_basis import CONDITION_FLOOR, null_bases_ok
 from shields.tick_brake import _brake
 from shields.tick_checks import _state_ok
 from shields.tick_clearance import _pair_normal, clearance_pairs
@@ -151,7 +151,7 @@ def shield_tick(q, qd, clik_a, clik_b, task_jac, seg_p0, seg_p1, seg_v0, seg_v1,
     bar_i = srcb[2 * m_hard:].reshape((n_bar_max, 3))
     r = n_j - 6
     n_x = 1 + n * r
-    if io[I_BASIS_GIVEN] == 0 and null_bases(task_jac, basis) < CONDITION_FLOOR:
+    if io[I_BASIS_GIVEN] == 0 and not null_bases_ok(task_jac, basis, CONDITION_FLOOR):
         io[I_STATUS] = 2  # an ill-conditioned Jacobian: the caller gives the SVD basis
         return
     m = hard_rows(q, qd, clik_a, clik_b, mass, bias, q_min, q_max, qd_max, tau_max, du_max,

@@ -25,7 +25,13 @@ from shields.cbf import null_space_basis
 from shields.filter import FieldSet, SafetyFilter
 from shields.params import CBFParams
 from shields.qp import DAQP_INF
-from shields.tick_basis import CONDITION_FLOOR, null_bases
+from shields.tick_basis import (
+    CONDITION_FLOOR,
+    condition,
+    condition_bound,
+    null_bases,
+    null_bases_ok,
+)
 from shields.tick_kernel import daqp_rows
 
 TOL = 1e-9
@@ -178,6 +184,47 @@ def test_null_bases_span_the_svd_null_space() -> None:
             if not (deficient and i == 1):
                 np.testing.assert_allclose(basis[i] @ basis[i].T, ref[i] @ ref[i].T,
                                            atol=1e-12)
+
+
+def _conditioned(rng, ratio, spread):
+    """A random 6 x J task Jacobian with sigma_min / sigma_max = ratio: the singular
+    values spread geometrically, or all but the least equal."""
+    u, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    v, _ = np.linalg.qr(rng.normal(size=(J, 6)))
+    sigma = np.geomspace(1.0, ratio, 6) if spread else np.r_[np.ones(5), ratio]
+    sigma *= rng.uniform(0.1, 10.0)
+    return (u * sigma) @ v.T
+
+
+def test_the_cheap_condition_verdict_is_the_exact_one() -> None:
+    """null_bases_ok (the tick's test) writes null_bases' very bases and says whether
+    every J_i has condition() >= CONDITION_FLOOR, for ratios from far below to far above
+    the floor; its cheap bound is never above the ratio, and at most 6 times below. The
+    control: the bound alone would refuse well-conditioned Jacobians near the floor."""
+    rng = np.random.default_rng(3)
+    bound_alone_wrong, verdicts = 0, set()
+    for k in range(120):
+        ratios = np.exp(rng.uniform(np.log(1e-7), np.log(1e-2), N))
+        if k % 3 == 0:  # near the floor, where the bound cannot tell
+            ratios = CONDITION_FLOOR * rng.uniform(0.5, 3.0, N)
+        jac = np.array([_conditioned(rng, r, spread=k % 2 == 0) for r in ratios])
+        exact = np.array([condition(jac[i]) for i in range(N)])
+        a, b = np.empty((N, J, J - 6)), np.empty((N, J, J - 6))
+        worst = null_bases(jac, a)
+        verdict = null_bases_ok(jac, b, CONDITION_FLOOR)
+        assert verdict == (worst >= CONDITION_FLOOR)
+        verdicts.add(verdict)
+        np.testing.assert_array_equal(a, b)
+        for i in range(N):
+            r = np.zeros((J, 6))
+            r[:6] = np.linalg.qr(jac[i].T, mode="r")
+            bound = condition_bound(r, 6)
+            assert bound == pytest.approx(
+                1.0 / (np.linalg.norm(r[:6]) * np.linalg.norm(np.linalg.inv(r[:6]))), rel=1e-9)
+            assert bound <= ratios[i] * (1 + 1e-9) and ratios[i] <= 6.0 * bound * (1 + 1e-9)
+            if exact[i] >= CONDITION_FLOOR and bound < CONDITION_FLOOR:
+                bound_alone_wrong += 1
+    assert bound_alone_wrong > 0 and verdicts == {True, False}
 
 
 def test_an_ill_conditioned_jacobian_takes_the_svd_basis() -> None:
