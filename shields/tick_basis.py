@@ -159,7 +159,7 @@ def null_bases(task_jac, out):
 def null_bases_ok(task_jac, out, floor) -> bool:
     """null_bases' bases into out, and whether every J_i has condition() >= floor:
     decided by condition_bound where it is 2 floor or more (then the ratio is too),
-    else by condition() itself (the Jacobi sweeps cost ~5 us a robot)."""
+    else by condition() itself (its Jacobi sweeps cost ~2.5 us a robot)."""
     n, m, j = task_jac.shape
     ok = True
     a = np.empty((j, m))
