@@ -164,8 +164,7 @@ def _nodes_fast(s_n, ch, sech, wn, c0, c1, h_c, inv_h, rho0, rho1, rho2, out):
 @njit(**_OPTS)
 def _nodes_still(s_n, ch, wn, c0, c1, h_c, inv_h, rho0, rho1, rho2, f_min, out):
     """The node sums of the chunks c0 <= c < c1 of segments at rest (m = m' = 0: f = d +
-    f_min and fdot = ddot, no tanh) into out (9, chunks): f ch and ddot ch, then zeros,
-    the very numbers _nodes_mixed gives these chunks."""
+    f_min and fdot = ddot, no tanh) into out (9, chunks): f ch and ddot ch, then zeros."""
     base = np.uint64(c0)  # unsigned indices: no wraparound test, so LLVM vectorises
     for k in range(9):
         for i in range(c1 - c0):
@@ -183,7 +182,7 @@ def _nodes_still(s_n, ch, wn, c0, c1, h_c, inv_h, rho0, rho1, rho2, f_min, out):
 @njit(**_OPTS, inline="always")
 def _mixed_node(s, chn, sech, h, inv_h, rho0, rho1, rho2, lo, hi, f_min, vv0, vv1, vv2):
     """One node's terms of _nodes_mixed: those of _fast_node, gated by m(x) (eq. 15),
-    and c2 = m'(x) / x (alpha2 - f_min) cosh / M_D."""
+    and c2 = m'(x) / x (alpha2 - f_min) cosh / M_D; x^2 clamped to [lo, hi]."""
     g = ((s * rho2 + rho1) * s + rho0) * inv_h  # ddot cosh
     ddot = g * sech
     t = _tanh(ddot)
@@ -191,9 +190,7 @@ def _mixed_node(s, chn, sech, h, inv_h, rho0, rho1, rho2, lo, hi, f_min, vv0, vv
     xs = math.sqrt(x2)
     mm = ((x2 * M_C5 + M_C3) + M_C4 * xs) * x2 * xs  # m (eq. 15)
     t_m = t - f_min
-    d = chn * h
-    f_gated = ((t + d) - (1.0 - mm) * t_m) * chn
-    f_val = (d + f_min) * chn if hi == 0.0 else f_gated
+    f_val = ((t + chn * h) - (1.0 - mm) * t_m) * chn
     q = (1.0 - t * t) * mm
     c2 = (xs - 1.0) * (xs - 1.0) * xs * t_m * chn
     return f_val, g, q, q * s, q * s * s, q * ddot * ddot, c2
@@ -202,12 +199,13 @@ def _mixed_node(s, chn, sech, h, inv_h, rho0, rho1, rho2, lo, hi, f_min, vv0, vv
 @njit(**_OPTS)
 def _nodes_mixed(s_n, ch, sech, wn, c0, c1, h_c, inv_h, rho0, rho1, rho2, kind_lim, f_min,
                  vvc, c2_nodes, out):
-    """The node sums of cut segments' chunks c0 <= c < c1, each of its kind (still: m = 0;
-    slow: m(x) of eq. 15; fast: m = 1), into out (9, chunks): the six of _nodes_fast,
-    then the moments (s^0, s^1, s^2) of c2 = m'(x) / x (alpha2 - f_min) cosh, over M_D.
-    vvc (3, chunks): the segment's |pdot(s)|^2 / m_h^2 polynomial; kind_lim (2, chunks):
-    the bounds that x^2 = |pdot|^2 / m_h^2 is clamped to, (0, 1) slow, (1, 1) fast
-    (x = 1: m = 1, m' = 0 exactly), (0, 0) still (m = m' = 0; f = d + f_min).
+    """The node sums of the speed pieces c0 <= c < c1 of cut segments not at rest (those
+    go to _nodes_still), each of its kind (slow: m(x) of eq. 15; fast: m = 1), into out
+    (9, chunks): the six of _nodes_fast, then the moments (s^0, s^1, s^2) of c2 =
+    m'(x) / x (alpha2 - f_min) cosh, over M_D. vvc (3, chunks): the segment's
+    |pdot(s)|^2 / m_h^2 polynomial; kind_lim (2, chunks): the bounds that x^2 =
+    |pdot|^2 / m_h^2 is clamped to, (0, 1) slow, (1, 1) fast (x = 1: m = 1, m' = 0
+    exactly).
     c2 is kept per node (c2_nodes) and its moments summed in a second loop: LLVM
     vectorises a loop with at most 7 accumulated rows (its runtime alias checks). One
     node per pass: with two, the loop is no longer vectorised."""
@@ -447,16 +445,14 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
         if cut[si]:
             c_start[1, si] = n_c
             n_c += c_count[1, si]
-    end_b = n_c
-    for si in range(n_s):  # block C: first the segments at rest (one still piece)
-        if cut[si] and n_pc0[si] == 1 and kind0[si, 0] == 0:
-            c_start[0, si] = n_c
-            n_c += c_count[0, si]
-    end_s = n_c
-    for si in range(n_s):  # then the other cut ones
-        if cut[si] and not (n_pc0[si] == 1 and kind0[si, 0] == 0):
-            c_start[0, si] = n_c
-            n_c += c_count[0, si]
+    end_b = end_s = n_c
+    for rest in (True, False):  # block C: first the segments at rest (one still piece)
+        for si in range(n_s):
+            if cut[si] and (n_pc0[si] == 1 and kind0[si, 0] == 0) == rest:
+                c_start[0, si] = n_c
+                n_c += c_count[0, si]
+        if rest:
+            end_s = n_c
     c_lo = np.empty(n_c)
     c_hi = np.empty(n_c)
     c_pair = np.empty(n_c, dtype=np.int64)

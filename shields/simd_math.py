@@ -5,9 +5,9 @@ SVML no loop that calls them is vectorised. These are branch-free (selects only)
 call nothing, so a loop over them runs on SIMD lanes. Accuracy within 2 ulp of the
 correctly rounded result on the ranges the field kernel uses (tests/shields/
 test_simd_math.py holds them to numpy): exp by Cody-Waite reduction and a degree-13
-Taylor polynomial (Estrin's form), log by fdlibm's reduction and polynomial, asinh by fdlibm's
-formulas through that log, sinh and cosh by their Taylor series below 1/2 and from
-exp above. Compiled with the caller (inline), no fastmath: the reductions rely on
+Taylor polynomial (in Estrin's form), log by fdlibm's reduction and polynomial, asinh
+by fdlibm's formulas through that log, sinh and cosh by their Taylor series below 1/2
+and from exp above. Compiled with the caller (inline), no fastmath: the reductions rely on
 exact IEEE rounding.
 """
 
