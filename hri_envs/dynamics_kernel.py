@@ -239,6 +239,24 @@ def mass_and_bias(q, qd, friction, rot0, pos0, axis, prismatic, mass, com, inert
     return big_m, h
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _clip(r, tau, qd, friction, tau_max, torques, saturated, applied):
+    """Robot r's computed torque tau + F qd clipped to +-tau_max into torques[r], each
+    clipped joint counted in saturated[r], and applied = the clipped torque less the
+    friction F qd; returns whether any joint was clipped."""
+    clipped = False
+    for j in range(tau.shape[0]):
+        felt = friction[j] * qd[r, j]
+        t = tau[j] + felt
+        c = min(max(t, -tau_max[j]), tau_max[j])
+        if c != t:
+            saturated[r, j] += 1
+            clipped = True
+        torques[r, j] = c
+        applied[j] = c - felt
+    return clipped
+
+
 @njit(cache=True, nogil=True)
 def computed_torque(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic, mass,
                     com, inertia, gravity, torques, saturated, applied):
@@ -256,14 +274,7 @@ def computed_torque(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismat
         _frames(q[r], rot0, pos0, axis, prismatic, rot, pos)
         _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], qdd_ref[r], gravity,
              tau, work)
-        for j in range(n):
-            felt = friction[j] * qd[r, j]
-            t = tau[j] + felt
-            c = min(max(t, -tau_max[j]), tau_max[j])
-            if c != t:
-                saturated[r, j] += 1
-            torques[r, j] = c
-            applied[r, j] = c - felt
+        _clip(r, tau, qd, friction, tau_max, torques, saturated, applied[r])
 
 
 @njit(cache=True, nogil=True)
@@ -369,17 +380,9 @@ def plant_period(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic,
             _frames(q[r], rot0, pos0, axis, prismatic, rot, pos)
             _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], qdd_ref[r], gravity,
                  tau, work)
-            clipped = False
-            for j in range(n):  # computed_torque's clip, in its order
-                felt = friction[j] * qd[r, j]
-                t = tau[j] + felt
-                c = min(max(t, -tau_max[j]), tau_max[j])
-                if c != t:
-                    saturated[r, j] += 1
-                    clipped = True
-                torques[r, j] = c
-                applied[j] = c - felt
-            if clipped:  # the plant's acceleration M^-1 (applied - C qd - g)
+            # computed_torque's clip, the same operations; where it clips, the plant's
+            # acceleration is M^-1 (applied - C qd - g)
+            if _clip(r, tau, qd, friction, tau_max, torques, saturated, applied):
                 _rne(rot, pos, axis, prismatic, mass, com, inertia, qd[r], rest, gravity,
                      h0, work)
                 _mass_crba(rot, pos, axis, prismatic, mass, com, inertia, big_m, comp)
