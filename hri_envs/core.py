@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from hri_envs.cell import WorkCell
-from hri_envs.clik import Clik, ClikGains, ClikTerms
+from hri_envs.clik import Clik, ClikGains
 from hri_envs.errors import ConfigurationError, StateError
 from hri_envs.formation import initial_configuration
 from hri_envs.human import ScriptedHuman, VelocityHuman
@@ -31,6 +31,7 @@ from hri_envs.robot import RobotDynamicsParams, RobotLimits
 from hri_envs.sim import BulletWorld, Capsule
 from hri_envs.skeleton import BONES, HumanState
 from hri_envs.task import NominalTrajectory, analytic_pose, scaled_reference, task_jacobian
+from hri_envs.tick_state import TickKinematics
 from shields.dict_init import dict_init
 from shields.field import evaluate_field, evaluate_fields
 from shields.robust import PerceptionBounds
@@ -239,6 +240,7 @@ class TransportCore:
         )
         self._filter: ControlFilter | None = None
         self._human: ScriptedHuman | VelocityHuman | None = None
+        self._tick_kinematics: TickKinematics | None = None  # built for trajectory, clik
         self._ready = False
 
     # ------------------------------------------------------------------ lifecycle
@@ -341,14 +343,28 @@ class TransportCore:
         """Kinematics, CLIK terms, human and safety field of the current state."""
         q, qd = self.sim.joint_state()
         self.q, self.qd = q, qd
-        self.max_joint_speed = float(np.abs(qd).max())  # |qdot|_inf, for the stop tests
-        kin = forward_kinematics(q, qd)
+        chain = self._tick_kinematics
+        if chain is None or not chain.matches(self.trajectory, self.clik, self.rot_ref):
+            chain = self._tick_kinematics = TickKinematics(self.trajectory, self.clik,
+                                                           self.rot_ref)
+        # FK, pose, reference and CLIK in one compiled call, or (NaN, a singular
+        # Jacobian) the separate calls, which raise or fall back to numpy
+        out = chain(q, qd, self.c, self.c_dot)
+        if out is not None:
+            kin, self.pose, self._clik, speed, e_pos, e_rot = out
+        else:
+            kin = forward_kinematics(q, qd)
+            self.pose = analytic_pose(
+                kin.ee_pos, kin.ee_rot, kin.ee_jacobian, kin.ee_jdqd, qd, self.rot_ref
+            )
+            ref = scaled_reference(self.trajectory, self.c, self.c_dot)
+            self._clik = self.clik(self.pose, ref, q, qd)
+            err = self._clik.error.reshape(self.n_robots, 6)
+            speed = float(np.abs(qd).max())
+            e_pos, e_rot = float(np.abs(err[:, :3]).max()), float(np.abs(err[:, 3:]).max())
         self.kin: KinematicsResult = kin
-        self.pose = analytic_pose(
-            kin.ee_pos, kin.ee_rot, kin.ee_jacobian, kin.ee_jdqd, qd, self.rot_ref
-        )
-        ref = scaled_reference(self.trajectory, self.c, self.c_dot)
-        self._clik: ClikTerms = self.clik(self.pose, ref, q, qd)
+        self.max_joint_speed = speed  # |qdot|_inf, for the stop tests
+        self._tracking_max = (e_pos, e_rot)  # max |sigma_r - sigma|: position, orientation
         self._human_state = self._current_human()
         self._place_bodies()
         h = self._human_state
@@ -515,7 +531,7 @@ class TransportCore:
         contact = bool(self.min_distance <= 0.0)
         stop = command is not None and command.protective_stop
         unavoidable = robot_caused and command is not None and command.unavoidable
-        err = self._clik.error.reshape(self.n_robots, 6)
+        e_pos, e_rot = self._tracking_max
         return TickRecord(
             t=self.t, c=self.c, c_dot=self.c_dot, c_ddot=float(c_ddot),
             delta_u=np.asarray(delta_u, dtype=float), qdd_ref=qdd_ref,
@@ -528,8 +544,8 @@ class TransportCore:
             robot_caused_violation=robot_caused,
             min_distance=self.min_distance,
             contact=contact,
-            tracking_error_pos=float(np.abs(err[:, :3]).max()),
-            tracking_error_rot=float(np.abs(err[:, 3:]).max()),
+            tracking_error_pos=e_pos,
+            tracking_error_rot=e_rot,
             robots_stopped=stopped,
             moving_contact=contact and not stopped,
             protective_stop=stop,

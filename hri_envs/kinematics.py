@@ -160,6 +160,21 @@ def _batch(x: np.ndarray, name: str, width: int = N_JOINTS) -> np.ndarray:
     return arr
 
 
+def kernel_result(p, v, a, jac, link_pos, link_rot, ee_vel, ee_jac, ee_jdqd
+                  ) -> KinematicsResult:
+    """The KinematicsResult of the compiled kernel's outputs (views into its arrays)."""
+    s0, s1 = _SEG0, _SEG1
+    return KinematicsResult(
+        ee_pos=p[:, -1], ee_rot=link_rot[:, _TCP], ee_vel=ee_vel, ee_jacobian=ee_jac,
+        ee_jdqd=ee_jdqd, seg_p0=p[:, s0], seg_p1=p[:, s1], seg_v0=v[:, s0],
+        seg_v1=v[:, s1], seg_jac0=jac[:, s0], seg_jac1=jac[:, s1], seg_jdqd0=a[:, s0],
+        seg_jdqd1=a[:, s1], link_pos=link_pos, link_rot=link_rot,
+    )
+
+
+_SEG0, _SEG1 = slice(0, N_SEGMENTS), slice(N_SEGMENTS, 2 * N_SEGMENTS)
+
+
 def forward_kinematics(
     q: np.ndarray, qd: np.ndarray | None = None, geometry: RobotGeometry = DEFAULT_GEOMETRY,
     *, backend: str = "numba",
@@ -176,15 +191,8 @@ def forward_kinematics(
         raise ConfigurationError(f"qd must have shape {q.shape} like q, got {qd.shape}")
     t = _tables(geometry)
     if backend == "numba" and _fk_kernel is not None:
-        p, v, a, jac, link_pos, link_rot, ee_vel, ee_jac, ee_jdqd = _fk_kernel(
-            np.ascontiguousarray(q), np.ascontiguousarray(qd), *t.kernel_args)
-        s0, s1 = slice(0, N_SEGMENTS), slice(N_SEGMENTS, 2 * N_SEGMENTS)
-        return KinematicsResult(
-            ee_pos=p[:, -1], ee_rot=link_rot[:, _TCP], ee_vel=ee_vel, ee_jacobian=ee_jac,
-            ee_jdqd=ee_jdqd, seg_p0=p[:, s0], seg_p1=p[:, s1], seg_v0=v[:, s0],
-            seg_v1=v[:, s1], seg_jac0=jac[:, s0], seg_jac1=jac[:, s1], seg_jdqd0=a[:, s0],
-            seg_jdqd1=a[:, s1], link_pos=link_pos, link_rot=link_rot,
-        )
+        return kernel_result(*_fk_kernel(
+            np.ascontiguousarray(q), np.ascontiguousarray(qd), *t.kernel_args))
     if backend not in BACKENDS:
         raise ConfigurationError(f"backend must be one of {BACKENDS}, got {backend!r}")
     n = q.shape[0]

@@ -196,6 +196,12 @@ class NominalTrajectory:
         self._origin = np.array(origins)
         self._delta = np.array(targets) - self._origin
         self.duration = t
+        # the legs as hri_envs.tick_state_kernel takes them; dur**2 by Python's pow, as
+        # centroid() computes it (numba's would not repeat it to the last bit)
+        durations = [end - start for start, end in zip(self._start_list, self._end_list)]
+        self.kernel_tables = tuple(np.ascontiguousarray(a, dtype=float) for a in (
+            self._start, durations, [d**2 for d in durations], self._origin, self._delta,
+            self.sigma_start))
 
     def leg_at(self, t: float) -> int:
         """Index of the move under way or last finished at time t (-1 before the first)."""
