@@ -92,19 +92,19 @@ with quiet_native_output():  # PyBullet prints its build banner when imported
 
 try:  # compiled per-tick geometry (numba is a runtime dependency; numpy is the reference)
     from hri_envs.sim_kernels import capsule_poses as _capsule_poses
-    from hri_envs.sim_kernels import contact_free as _contact_free
+    from hri_envs.sim_kernels import chain_period as _chain_period_kernel
     from hri_envs.sim_kernels import distance_bounds as _distance_bounds_kernel
     from hri_envs.sim_kernels import smallest as _smallest
     from hri_envs.sim_kernels import tighten as _tighten
 except ImportError:  # pragma: no cover - numba missing: the numpy reference
-    _capsule_poses = _contact_free = _distance_bounds_kernel = _smallest = _tighten = None
+    _capsule_poses = _chain_period_kernel = _distance_bounds_kernel = None
+    _smallest = _tighten = None
 try:
     from hri_envs.dynamics_kernel import computed_torque as _computed_torque
     from hri_envs.dynamics_kernel import ideal_step as _ideal_step
     from hri_envs.dynamics_kernel import mass_and_bias as _mass_and_bias
-    from hri_envs.dynamics_kernel import plant_period as _plant_period
 except ImportError:  # pragma: no cover - numba missing: the numpy reference
-    _computed_torque = _ideal_step = _mass_and_bias = _plant_period = None
+    _computed_torque = _ideal_step = _mass_and_bias = None
 
 ROBOT_URDF = "mobile_smart_six.urdf"
 ARM_JOINT_NAMES = ("base_x", "base_y", "j1", "j2", "j3", "j4", "j5", "j6")
@@ -490,7 +490,7 @@ class BulletWorld:
         if self.fidelity == "ideal":
             return self._ideal_period(qdd_ref, n_steps)
         if self.plant == "chain" and link_pos is not None and link_rot is not None \
-                and _plant_period is not None and not self.gui:
+                and _chain_period_kernel is not None and not self.gui:
             report = self._chain_period(qdd_ref, n_steps, link_pos, link_rot)
             if report is not None:
                 self.plant_periods["chain"] += 1
@@ -531,32 +531,26 @@ class BulletWorld:
         (dynamics_kernel.plant_period), or None where PyBullet must step it: a joint near
         a URDF limit or too fast, or a robot that may touch another or the floor within
         the period (sim_kernels.contact_free, on how far the period's joint speeds can
-        carry any point: the base speeds plus the arm speeds times the robot's reach)."""
+        carry any point: the base speeds plus the arm speeds times the robot's reach).
+        Both in one compiled call, sim_kernels.chain_period."""
         if self._state is None:
             self._state = self._read_state()
         q0, qd0 = self._state
-        q, qd = q0.copy(), qd0.copy()
         c = self._chain
-        torques, peak = np.empty(q.shape), np.empty(q.shape)
-        saturated = np.zeros(q.shape, dtype=np.int64)
-        if _plant_period(q, qd, qdd_ref, self.friction, self.tau_max, c.rot, c.pos, c.axis,
-                         c.prismatic, c.mass, c.com, c.inertia, GRAVITY, self.dt, n_steps,
-                         self._q_lo, self._q_hi, LIMIT_MARGIN, PLANT_SPEED_CAP, torques,
-                         saturated, peak):
-            return None
-        period = n_steps * self.dt
-        travel = period * (peak[:, 0] + peak[:, 1] + self._reach * peak[:, 2:].sum(axis=1))
         _, frame, centre, axis, half, radius, box_axes, box_half = self._hulls
-        if not _contact_free(np.ascontiguousarray(link_pos, dtype=float),
-                             np.ascontiguousarray(link_rot, dtype=float), frame, centre, axis,
-                             half, radius, box_axes, box_half, _PLATFORM_FRAME, travel,
-                             CONTACT_MARGIN):
+        status, q, qd, torques, saturated, qdd_measured = _chain_period_kernel(
+            q0, qd0, qdd_ref, self.friction, self.tau_max, c.rot, c.pos, c.axis,
+            c.prismatic, c.mass, c.com, c.inertia, GRAVITY, self.dt, n_steps, self._q_lo,
+            self._q_hi, LIMIT_MARGIN, PLANT_SPEED_CAP,
+            np.ascontiguousarray(link_pos, dtype=float),
+            np.ascontiguousarray(link_rot, dtype=float), frame, centre, axis, half, radius,
+            box_axes, box_half, _PLATFORM_FRAME, float(self._reach), CONTACT_MARGIN)
+        if status:
             return None
         self._dynamics = {}
         self._state = (q, qd)
         self._robot_pending = [True] * self.n_robots  # sent when a query reads a robot
-        return InnerLoopReport(torques=torques, saturated=saturated,
-                               qdd_measured=(qd - qd0) / period)
+        return InnerLoopReport(torques=torques, saturated=saturated, qdd_measured=qdd_measured)
 
     def _computed_torque(self, q, qd, qdd_ref, c, torques, saturated, applied) -> None:
         """One physics step's clipped computed torque (dynamics_kernel.computed_torque)."""

@@ -3,7 +3,9 @@
 The capsule poses of the human's bones (centres, quaternions rotating z onto each bone,
 and the resulting axes) and the lower bounds that prune the human-robot distance
 queries, as loops: the numpy forms in hri_envs.distance_bounds are the reference the
-tests hold these to. Compiled on first use (numba, cache=True).
+tests hold these to. The contact test of the paper loop's compiled plant, and that
+plant's whole period (``chain_period``: dynamics_kernel.plant_period, then the test).
+Compiled on first use (numba, cache=True).
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from hri_envs.dynamics_kernel import plant_period
 
 
 @njit(cache=True, nogil=True)
@@ -311,3 +315,38 @@ def contact_free(link_pos, link_rot, frame, centre, axis, half, radius, box_axes
                     if not bound >= need:
                         return False
     return True
+
+
+@njit(cache=True, nogil=True)
+def chain_period(q0, qd0, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic, mass, com,
+                 inertia, gravity, dt, n_steps, q_lo, q_hi, limit_margin, qd_cap, link_pos,
+                 link_rot, frame, centre, hull_axis, half, radius, box_axes, box_half,
+                 still_frame, reach, margin):
+    """The paper loop's period integrated by the compiled chain, in one call: the plant
+    from (q0, qd0) (dynamics_kernel.plant_period), then contact_free on how far the
+    period's joint speeds can carry any point (the base speeds plus the arm speeds times
+    ``reach``). (status, q, qd, torques, saturated, qdd_measured); status 1: a joint near
+    a limit or too fast, 2: a contact may start; in both PyBullet must step the period."""
+    q, qd = q0.copy(), qd0.copy()
+    torques, peak = np.empty(q.shape), np.empty(q.shape)
+    saturated = np.zeros(q.shape, dtype=np.int64)
+    qdd_measured = np.empty(q.shape)
+    if plant_period(q, qd, qdd_ref, friction, tau_max, rot0, pos0, axis, prismatic, mass,
+                    com, inertia, gravity, dt, n_steps, q_lo, q_hi, limit_margin, qd_cap,
+                    torques, saturated, peak):
+        return 1, q, qd, torques, saturated, qdd_measured
+    period = n_steps * dt
+    n_rob, n = q.shape
+    travel = np.empty(n_rob)
+    for r in range(n_rob):
+        arm = peak[r, 2]  # summed left to right, as numpy sums six numbers
+        for j in range(3, n):
+            arm += peak[r, j]
+        travel[r] = period * (peak[r, 0] + peak[r, 1] + reach * arm)
+    if not contact_free(link_pos, link_rot, frame, centre, hull_axis, half, radius, box_axes,
+                        box_half, still_frame, travel, margin):
+        return 2, q, qd, torques, saturated, qdd_measured
+    for r in range(n_rob):
+        for j in range(n):
+            qdd_measured[r, j] = (qd[r, j] - qd0[r, j]) / period
+    return 0, q, qd, torques, saturated, qdd_measured
