@@ -78,11 +78,20 @@ class TickWork:
         """The barrier rows' names (shields.barriers): the field rows, then clearance[..]."""
         names = list(_FIELD_ROWS)
         for i, seg, bone in ids[3:n_bar].tolist():
-            name = self._names.get((i, seg, bone))
-            if name is None:
-                name = self._names[(i, seg, bone)] = f"clearance[robot_{i}.seg{seg}|bone{bone}]"
-            names.append(name)
+            names.append(self._clearance_name(i, seg, bone))
         return names
+
+    def barrier_name(self, ids: np.ndarray, b: int) -> str:
+        """The name of barrier row ``b`` alone (barrier_names()[b])."""
+        if b < len(_FIELD_ROWS):
+            return _FIELD_ROWS[b]
+        return self._clearance_name(*ids[b].tolist())
+
+    def _clearance_name(self, i: int, seg: int, bone: int) -> str:
+        name = self._names.get((i, seg, bone))
+        if name is None:
+            name = self._names[(i, seg, bone)] = f"clearance[robot_{i}.seg{seg}|bone{bone}]"
+        return name
 
 
 _FIELD_ROWS = ("field", "robot_share", "lower_bound")
@@ -177,16 +186,18 @@ class CompiledQP:
         lo_table, hi_table = work.name_tables
         if rows[-1] < m:  # only hard rows: no barrier name needed
             kept = ()
-        else:
-            names, kinds = self.names, self.flags  # (properties: read once, not per row)
-            kept = [names[b] for b in range(self.n_bar) if kinds[b] == 1.0]
+        else:  # the kept barrier rows' indices; only the active ones are named
+            kinds = self.flags  # (a property: read once, not per row)
+            kept = [b for b in range(self.n_bar) if kinds[b] == 1.0]
+            ids = src[2 * m:].reshape(-1, 3)
         up, lo = [], []
         for k in rows:
             side = flags.item(k)
+            name = None if k < m else work.barrier_name(ids, kept[k - m])
             if side & 1:
-                up.append(hi_table[src.item(m + k), k] if k < m else kept[k - m])
+                up.append(hi_table[src.item(m + k), k] if k < m else name)
             if side & 2:
-                lo.append(lo_table[src.item(k), k] if k < m else kept[k - m])
+                lo.append(lo_table[src.item(k), k] if k < m else name)
         return (*up, *lo)
 
     def __call__(self) -> ShieldQP:
