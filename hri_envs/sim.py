@@ -53,6 +53,7 @@ current state, so the shield's dynamics terms cost no further call.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import warnings
@@ -874,7 +875,9 @@ class BulletWorld:
             raise ConfigurationError(
                 f"{name} must have shape ({self.n_robots}, 8), got {arr.shape}"
             )
-        if not np.isfinite(arr).all():
+        # one dot product finds any NaN or inf (a huge finite entry may overflow it: then
+        # the exact test decides)
+        if not math.isfinite(np.vdot(arr, arr)) and not np.isfinite(arr).all():
             raise ConfigurationError(f"{name} contains NaN or inf")
         return arr
 

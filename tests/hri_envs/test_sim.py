@@ -226,6 +226,15 @@ def test_bad_joint_arrays_raise(world, bad, match):
         world.mass_matrix(bad)
 
 
+def test_huge_finite_joint_arrays_pass_the_finiteness_check(world):
+    # the check's one dot product overflows for these; the exact test then decides
+    huge = np.full((N_ROBOTS, 8), 1e200)
+    assert world._check_joint_array(huge, "q") is not None
+    huge[2, 7] = np.nan
+    with pytest.raises(ConfigurationError, match="^q contains NaN or inf"):
+        world._check_joint_array(huge, "q")
+
+
 def test_bad_input_leaves_the_state_untouched(world):
     world.reset_robots(Q0, np.zeros_like(Q0))
     before = world.joint_state()
