@@ -41,6 +41,9 @@ class TickKinematics:
                  geometry: RobotGeometry = DEFAULT_GEOMETRY) -> None:
         self.trajectory, self.clik, self.rot_ref = trajectory, clik, rot_ref
         g = clik.gains
+        # what the law reads on every call, by identity: a law given new gains, posture
+        # or task Jacobian gets a new chain (matches)
+        self._law = (g, clik.posture, clik.j_sigma, clik.j_sigma_inv)
         self._head = (*_tables(geometry).kernel_args, np.ascontiguousarray(rot_ref, dtype=float),
                       *trajectory.kernel_tables)
         self._tail = (clik.j_sigma, clik.j_sigma_inv, float(g.k_d), float(g.k_p),
@@ -48,7 +51,11 @@ class TickKinematics:
                       np.ascontiguousarray(clik.posture, dtype=float), clik._arm)
 
     def matches(self, trajectory: NominalTrajectory, clik: Clik, rot_ref: np.ndarray) -> bool:
-        return trajectory is self.trajectory and clik is self.clik and rot_ref is self.rot_ref
+        """Whether this chain computes for this plan, law and reference orientation."""
+        law = self._law
+        return trajectory is self.trajectory and clik is self.clik and rot_ref is self.rot_ref \
+            and clik.gains is law[0] and clik.posture is law[1] and clik.j_sigma is law[2] \
+            and clik.j_sigma_inv is law[3]
 
     def __call__(self, q: np.ndarray, qd: np.ndarray, c: float, c_dot: float
                  ) -> TickKinematicsResult | None:

@@ -119,3 +119,21 @@ def test_a_new_plan_gets_a_new_chain():
         assert np.array_equal(core._clik.error, want[2].error)
     finally:
         core.close()
+
+
+def test_new_gains_for_the_law_get_a_new_chain():
+    from hri_envs.clik import ClikGains
+
+    core = TransportCore(human="none")
+    try:
+        core.reset(np.random.default_rng(0))
+        first = core._tick_kinematics
+        core.clik.gains = ClikGains(k_p=2.0 * core.clik.gains.k_p)
+        core.tick(0.0, np.zeros((3, 8)))
+        assert core._tick_kinematics is not first
+        want = separate_calls(core, core.q, core.qd, core.c, core.c_dot)
+        assert differing_fields(
+            (core.kin, core.pose, core._clik, core.max_joint_speed, *core._tracking_max),
+            want) == []
+    finally:
+        core.close()
