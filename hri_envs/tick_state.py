@@ -10,6 +10,8 @@ the error; a singular Jacobian: CLIK falls back to numpy), and the caller makes 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from hri_envs.clik import Clik, ClikTerms
@@ -20,6 +22,7 @@ from hri_envs.kinematics import (
     _tables,
     kernel_result,
 )
+from hri_envs.robot import N_JOINTS
 from hri_envs.task import AnalyticPose, NominalTrajectory
 
 try:  # the compiled chain (numba is a runtime dependency; the separate calls otherwise)
@@ -46,6 +49,7 @@ class TickKinematics:
         self._law = (g, clik.posture, clik.j_sigma, clik.j_sigma_inv)
         self._head = (*_tables(geometry).kernel_args, np.ascontiguousarray(rot_ref, dtype=float),
                       *trajectory.kernel_tables)
+        self._shape = (clik.n_robots, N_JOINTS)
         self._tail = (clik.j_sigma, clik.j_sigma_inv, float(g.k_d), float(g.k_p),
                       float(g.k_null_d), float(g.k_null_p),
                       np.ascontiguousarray(clik.posture, dtype=float), clik._arm)
@@ -59,12 +63,16 @@ class TickKinematics:
 
     def __call__(self, q: np.ndarray, qd: np.ndarray, c: float, c_dot: float
                  ) -> TickKinematicsResult | None:
-        if _tick_state is None:
-            return None
         c, c_dot = float(c), float(c_dot)
+        q = np.ascontiguousarray(q, dtype=float)
+        qd = np.ascontiguousarray(qd, dtype=float)
+        # the kernels index without bounds checks: other shapes (and a c or c_dot that
+        # is not finite) go to the separate calls, which check them
+        if _tick_state is None or q.shape != self._shape or qd.shape != self._shape \
+                or not (math.isfinite(c) and math.isfinite(c_dot)):
+            return None
         status, fk, pose, terms, speed, e_pos, e_rot = _tick_state(
-            np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(qd, dtype=float),
-            *self._head, c, c_dot, c_dot**2, *self._tail)
+            q, qd, *self._head, c, c_dot, c_dot**2, *self._tail)
         if status != _OK:
             return None
         return (kernel_result(*fk), AnalyticPose(*pose), ClikTerms(*terms), speed, e_pos,

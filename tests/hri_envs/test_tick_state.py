@@ -82,6 +82,23 @@ def test_a_state_that_is_not_finite_is_left_to_the_separate_calls(core, which, b
         separate_calls(core, q, qd, 1.0, 1.0)
 
 
+@pytest.mark.parametrize("shape", [(3, 7), (2, 8), (24,)])
+def test_other_shapes_are_left_to_the_separate_calls(core, shape):
+    chain = TickKinematics(core.trajectory, core.clik, core.rot_ref)
+    good = np.zeros((3, 8))
+    assert chain(np.zeros(shape), good, 1.0, 1.0) is None
+    assert chain(core.q0, np.zeros(shape), 1.0, 1.0) is None
+    if shape[-1] != 8:  # (forward kinematics takes any number of robots)
+        with pytest.raises(ConfigurationError, match="must have shape"):
+            separate_calls(core, np.zeros(shape), np.zeros(shape), 1.0, 1.0)
+
+
+@pytest.mark.parametrize("c, c_dot", [(np.nan, 1.0), (1.0, np.inf)])
+def test_a_scaling_state_that_is_not_finite_is_left_to_the_separate_calls(core, c, c_dot):
+    chain = TickKinematics(core.trajectory, core.clik, core.rot_ref)
+    assert chain(core.q0, np.zeros((3, 8)), c, c_dot) is None
+
+
 def test_the_env_ticks_the_same_through_the_separate_calls(monkeypatch):
     # the core's other branch (NaN, a singular Jacobian) gives the same records
     def run():
