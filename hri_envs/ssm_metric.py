@@ -81,11 +81,17 @@ def measure(core) -> SSMSample:
 def ssm_info(samples: list[SSMSample]) -> dict:
     """The SSM keys of one step's ``info`` from its ticks' samples."""
     last = samples[-1]
+    margin, violations, moving = samples[0].margin, 0, 0
+    for s in samples:  # one pass (the minimum as min() keeps it: the first, then smaller)
+        if s.margin < margin:
+            margin = s.margin
+        violations += s.violation
+        moving += s.moving_violation
     return {
         "ssm_separation": float(last.separation.total),
-        "ssm_margin": float(min(s.margin for s in samples)),
-        "ssm_violation": bool(any(s.violation for s in samples)),
-        "ssm_violation_ticks": int(sum(s.violation for s in samples)),
-        "ssm_moving_violation_ticks": int(sum(s.moving_violation for s in samples)),
+        "ssm_margin": float(margin),
+        "ssm_violation": bool(violations > 0),
+        "ssm_violation_ticks": int(violations),
+        "ssm_moving_violation_ticks": int(moving),
         "ssm_terms": last.separation.to_info(),
     }

@@ -101,6 +101,7 @@ returns any of the three as a separate step value,
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 
 import gymnasium as gym
@@ -333,9 +334,11 @@ class CooperativeTransportEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (N_ACTION,):
             raise ValueError(f"action must have shape ({N_ACTION},), got {a.shape}")
-        if not np.all(np.isfinite(a)):
+        # one dot product finds any NaN or inf (a huge finite entry may overflow it: then
+        # the exact test decides); the clip as np.clip computes it, without its wrapper
+        if not math.isfinite(np.vdot(a, a)) and not np.all(np.isfinite(a)):
             raise ValueError("action contains NaN or inf")
-        return np.clip(a, -1.0, 1.0)
+        return np.minimum(np.maximum(a, -1.0), 1.0)
 
     def _reward_terms(self, records, c_before: float, terminated: bool) -> dict[str, float]:
         return task_reward_terms(

@@ -182,33 +182,42 @@ def step_info(
 ) -> dict:
     """The safety and task ``info`` of one policy step (or of a reset: one record, no terms)."""
     last = records[-1]
+    # the step's counts and minima in one pass over its ticks (this runs every step)
+    violations = caused = unavoidable = contacts = moving = stops = saturated = 0
+    field_min_seen, distance_min = records[0].safety_field, records[0].min_distance
+    for r in records:  # (the minima as min() keeps them: the first, then any smaller)
+        violations += r.violation
+        caused += r.robot_caused_violation
+        unavoidable += r.unavoidable_violation
+        contacts += r.contact
+        moving += r.moving_contact
+        stops += r.protective_stop
+        saturated += r.saturated
+        if r.safety_field < field_min_seen:
+            field_min_seen = r.safety_field
+        if r.min_distance < distance_min:
+            distance_min = r.min_distance
     info = {
         "t": core.t,
         "safety_field": float(last.safety_field),
         "safety_field_min": float(core.safety.field_min),
-        "safety_margin_min": float(
-            min(r.safety_field for r in records) - core.safety.field_min
-        ),
-        "cost": float(any(r.violation for r in records)),
-        "violation_ticks": int(sum(r.violation for r in records)),
-        "robot_caused_violation": bool(any(r.robot_caused_violation for r in records)),
-        "robot_caused_violation_ticks": int(
-            sum(r.robot_caused_violation for r in records)
-        ),
-        "unavoidable_violation_ticks": int(
-            sum(r.unavoidable_violation for r in records)
-        ),
-        "min_distance": float(min(r.min_distance for r in records)),
+        "safety_margin_min": float(field_min_seen - core.safety.field_min),
+        "cost": float(violations > 0),
+        "violation_ticks": int(violations),
+        "robot_caused_violation": bool(caused > 0),
+        "robot_caused_violation_ticks": int(caused),
+        "unavoidable_violation_ticks": int(unavoidable),
+        "min_distance": float(distance_min),
         "contact": bool(last.contact),
-        "contact_ticks": int(sum(r.contact for r in records)),
-        "moving_contact_ticks": int(sum(r.moving_contact for r in records)),
+        "contact_ticks": int(contacts),
+        "moving_contact_ticks": int(moving),
         "robots_stopped": bool(last.robots_stopped),
-        "protective_stop_ticks": int(sum(r.protective_stop for r in records)),
+        "protective_stop_ticks": int(stops),
         "joint_positions": core.q.copy(),
         "joint_velocities": core.qd.copy(),
         "joint_accelerations": last.qdd_measured.copy(),
         "joint_torques": last.torques.copy(),
-        "torque_saturations": int(sum(r.saturated for r in records)),
+        "torque_saturations": int(saturated),
         "c": float(core.c),
         "c_dot": float(core.c_dot),
         "c_ddot": float(last.c_ddot),
