@@ -539,6 +539,18 @@ def test_non_finite_actions_raise(small_env, bad):
         small_env.step(action)
 
 
+def test_huge_finite_actions_are_clipped_not_refused(small_env):
+    # the finiteness check's dot product overflows for these; the exact test decides
+    huge = np.full(N_ACTION, -1e200)
+    huge[3] = 1e300
+    c_ddot, delta_u = small_env.action_to_physical(huge)
+    want = np.full(N_ACTION, -1.0)
+    want[3] = 1.0
+    c_want, du_want = small_env.action_to_physical(want)
+    assert c_ddot == c_want
+    np.testing.assert_array_equal(delta_u, du_want)
+
+
 def test_out_of_range_actions_are_clipped_to_the_box(small_env):
     wild = np.linspace(-7.0, 7.0, N_ACTION).astype(np.float32)
     wild[0] = -3.0  # braking: the time-scaling clamp (c_dot >= 0) lets -c_ddot_max through
