@@ -12,7 +12,16 @@ import numbers
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 from hri_envs.errors import ConfigurationError
+
+
+def all_finite(arr: np.ndarray) -> bool:
+    """Whether every entry of the float array ``arr`` is finite: one dot product finds any
+    NaN or inf (the per-step checks' fast path); where a huge finite entry overflows it,
+    the exact test decides."""
+    return math.isfinite(np.vdot(arr, arr)) or bool(np.isfinite(arr).all())
 
 
 def check_number(name: str, value: Any, *, low: float | None = None, strict: bool = True,

@@ -53,7 +53,6 @@ current state, so the shield's dynamics terms cost no further call.
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 import warnings
@@ -68,7 +67,7 @@ from typing import Any
 
 import numpy as np
 
-from hri_envs.checks import check_number, check_positive_int
+from hri_envs.checks import all_finite, check_number, check_positive_int
 from hri_envs.distance_bounds import (
     DISTANCE_BOUND_SLACK,
     FIRST_BOUNDS,
@@ -875,9 +874,7 @@ class BulletWorld:
             raise ConfigurationError(
                 f"{name} must have shape ({self.n_robots}, 8), got {arr.shape}"
             )
-        # one dot product finds any NaN or inf (a huge finite entry may overflow it: then
-        # the exact test decides)
-        if not math.isfinite(np.vdot(arr, arr)) and not np.isfinite(arr).all():
+        if not all_finite(arr):
             raise ConfigurationError(f"{name} contains NaN or inf")
         return arr
 

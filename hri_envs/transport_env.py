@@ -101,7 +101,6 @@ returns any of the three as a separate step value,
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable
 
 import gymnasium as gym
@@ -109,7 +108,7 @@ import numpy as np
 from gymnasium.envs.registration import EnvSpec
 
 from hri_envs.cell import WorkCell
-from hri_envs.checks import check_env_numbers, check_jitter, check_number
+from hri_envs.checks import all_finite, check_env_numbers, check_jitter, check_number
 from hri_envs.core import CELL_FIELD_MIN, Rates, SafetySpec, TickRecord, TransportCore
 from hri_envs.errors import StateError
 from hri_envs.perception import Perception
@@ -334,10 +333,9 @@ class CooperativeTransportEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (N_ACTION,):
             raise ValueError(f"action must have shape ({N_ACTION},), got {a.shape}")
-        # one dot product finds any NaN or inf (a huge finite entry may overflow it: then
-        # the exact test decides); the clip as np.clip computes it, without its wrapper
-        if not math.isfinite(np.vdot(a, a)) and not np.all(np.isfinite(a)):
+        if not all_finite(a):
             raise ValueError("action contains NaN or inf")
+        # the clip as np.clip computes it, without its wrapper (this runs every step)
         return np.minimum(np.maximum(a, -1.0), 1.0)
 
     def _reward_terms(self, records, c_before: float, terminated: bool) -> dict[str, float]:
