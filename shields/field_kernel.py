@@ -274,7 +274,8 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
     accelerations;
     twin (V,): the first variant with the same velocities and accelerations (a variant
     whose twin runs the same pass on a segment reuses its node sums there: the gated and
-    the ungated field of one human share every uncut segment); gated (V,) bool. Writes
+    the ungated field of one human share every uncut segment, and all of them when no
+    segment is cut, so that variant copies the twin's results); gated (V,) bool. Writes
     per_robot (V, N), w_per_robot (V, N), weights (V, 2, N, L, 3) and counts (V, 2): the
     node count and the number of segments cut into speed pieces (none: the gate changed
     nothing, the result equals the ungated one); returns the node count, or -1 if an
@@ -421,6 +422,9 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
                     z[z_off0[si] + q * n_o + j] = (bp0[si, q] - s_star[o + j]) / b_p[o + j]
     u = np.empty(n_z)
     _asinh_all(z, n_z, inv_width, u)
+    cell = np.empty(n_z)  # the grid cell of each end, k: [k - 1/2, k + 1/2]
+    for k in range(n_z):
+        cell[k] = np.rint(u[k])
     # ---- the chunks: every piece [u_a, u_b] cut at the half-integers (the grid cells
     # [k -+ 1/2]); blocks A, B, C (see above)
     c_start = np.zeros((2, n_s), dtype=np.int64)  # [pass, segment]: first chunk
@@ -429,12 +433,12 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
         if not cut[si] or any_ungated:
             o = si * n_o
             for j in range(n_o):
-                c_count[1, si] += int(np.rint(u[2 * (o + j) + 1]) - np.rint(u[2 * (o + j)])) + 1
+                c_count[1, si] += int(cell[2 * (o + j) + 1] - cell[2 * (o + j)]) + 1
         if cut[si]:
             for j in range(n_o):
                 for q in range(n_pc0[si]):
-                    c_count[0, si] += int(np.rint(u[z_off0[si] + (q + 1) * n_o + j])
-                                          - np.rint(u[z_off0[si] + q * n_o + j])) + 1
+                    c_count[0, si] += int(cell[z_off0[si] + (q + 1) * n_o + j]
+                                          - cell[z_off0[si] + q * n_o + j]) + 1
     n_c = 0
     for si in range(n_s):  # block A
         if not cut[si]:
@@ -464,31 +468,36 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
     kind_lim = np.empty((2, n_c))
     for si in range(n_s):
         o = si * n_o
-        for ps in range(2):
-            if c_count[ps, si] == 0:
-                continue
-            k_c = c_start[ps, si]
-            n_pc = 1 if ps == 1 else n_pc0[si]
+        rho2 = sq[si, 14]
+        if c_count[1, si]:  # one piece [0, 1] a pair (blocks A, B)
+            k_c = c_start[1, si]
             for j in range(n_o):
-                for pc in range(n_pc):
-                    if ps == 1:
-                        ua, ub, kd = u[2 * (o + j)], u[2 * (o + j) + 1], 2
-                    else:
-                        ua = u[z_off0[si] + pc * n_o + j]
-                        ub = u[z_off0[si] + (pc + 1) * n_o + j]
-                        kd = kind0[si, pc]
-                    cell_a = np.rint(ua)
-                    for ci in range(int(np.rint(ub) - cell_a) + 1):
+                ua, ub = u[2 * (o + j)], u[2 * (o + j) + 1]
+                cell_a = cell[2 * (o + j)]
+                b, st, hh = b_p[o + j], s_star[o + j], h_p[o + j]
+                for ci in range(int(cell[2 * (o + j) + 1] - cell_a) + 1):
+                    c_lo[k_c] = max(ua, cell_a - 0.5 + ci)
+                    c_hi[k_c] = min(ub, cell_a + 0.5 + ci)
+                    c_pair[k_c] = o + j
+                    b_c[k_c], s_c[k_c], h_c[k_c], rho2_c[k_c] = b, st, hh, rho2
+                    k_c += 1
+        if c_count[0, si]:  # the speed pieces (block C); only _nodes_mixed reads vvc
+            k_c = c_start[0, si]
+            for j in range(n_o):
+                b, st, hh = b_p[o + j], s_star[o + j], h_p[o + j]
+                for pc in range(n_pc0[si]):
+                    za = z_off0[si] + pc * n_o + j
+                    ua, ub = u[za], u[za + n_o]
+                    cell_a = cell[za]
+                    kd = kind0[si, pc]
+                    lim0, lim1 = (1.0 if kd == 2 else 0.0), (0.0 if kd == 0 else 1.0)
+                    for ci in range(int(cell[za + n_o] - cell_a) + 1):
                         c_lo[k_c] = max(ua, cell_a - 0.5 + ci)
                         c_hi[k_c] = min(ub, cell_a + 0.5 + ci)
                         c_pair[k_c] = o + j
-                        b_c[k_c] = b_p[o + j]
-                        s_c[k_c] = s_star[o + j]
-                        h_c[k_c] = h_p[o + j]
-                        rho2_c[k_c] = sq[si, 14]
+                        b_c[k_c], s_c[k_c], h_c[k_c], rho2_c[k_c] = b, st, hh, rho2
                         vvc[0, k_c], vvc[1, k_c], vvc[2, k_c] = sq[si, 15], sq[si, 16], sq[si, 17]
-                        kind_lim[0, k_c] = 1.0 if kd == 2 else 0.0
-                        kind_lim[1, k_c] = 0.0 if kd == 0 else 1.0
+                        kind_lim[0, k_c], kind_lim[1, k_c] = lim0, lim1
                         k_c += 1
     s_n = np.empty((n_n, n_c))
     ch = np.empty((n_n, n_c))
@@ -509,9 +518,19 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
     c2_nodes = np.empty((n_n, n_c))
     rho0_c = np.empty(n_c)
     rho1_c = np.empty(n_c)
+    # a variant whose twin runs the same passes (as gated, or no segment is cut) copies
+    # the twin's results; twin[v] is the first of its kind, so its sums are never read
+    any_cut = False
+    for si in range(n_s):
+        any_cut = any_cut or cut[si]
+    copies = np.zeros(n_v, dtype=np.bool_)
+    for v in range(n_v):
+        copies[v] = twin[v] < v and (gated[twin[v]] == gated[v] or not any_cut)
     n_nodes = 0
     for v in range(n_v):
         tw = twin[v]
+        if copies[v]:
+            continue
         blocks = ((0, end_a), (end_b, end_s), (end_s, n_c)) if gated[v] else \
             ((0, end_a), (end_a, end_b), (end_b, end_b))
         for blk in range(3):
@@ -536,12 +555,27 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
             else:
                 _nodes_fast(s_n, ch, sech, wn, c0, c1, h_c, inv_h, rho0_c, rho1_c, rho2_c,
                             sums[v])
-    # ---- per variant and segment: the pair sums, the moments over j, the weights
-    pair = np.empty((n_o, 8))  # pf, pw, c1_0..2, c2_0..2 of every human point
-    mom = np.empty(12)  # m1_0..2, m2_0..2, q0 xyz, q1 xyz
+    # ---- per variant and segment: the pair sums, the moments over j, the weights. A
+    # segment's chunks run by human point (every point has one at least), so each
+    # pair's eight sums and the twelve moments stay in registers: the same additions in
+    # the same order as summing into arrays.
     for v in range(n_v):
+        tw = twin[v]
+        if copies[v]:
+            # the twin ran the same passes on the same sums: its results, bit for bit
+            for r in range(n_r):
+                per_robot[v, r] = per_robot[tw, r]
+                w_per_robot[v, r] = w_per_robot[tw, r]
+                for seg_l in range(n_l):
+                    for a in range(3):
+                        weights[v, 0, r, seg_l, a] = weights[tw, 0, r, seg_l, a]
+                        weights[v, 1, r, seg_l, a] = weights[tw, 1, r, seg_l, a]
+            counts[v, 0], counts[v, 1] = counts[tw, 0], counts[tw, 1]
+            n_nodes += counts[v, 0]
+            continue
         node_count = 0
         cut_count = 0
+        sv = sums[v]
         for r in range(n_r):
             f_r = 0.0
             w_r = 0.0
@@ -550,50 +584,58 @@ def field_kernel(p0, p1, v0, v1, hp, hv, ha, twin, m_h, f_min, gated, x, wgt, wi
                 ps = 0 if cut[si] and gated[v] else 1
                 cut_count += 1 if ps == 0 else 0
                 acc2 = sq[si, 9] * sq[si, 9] + sq[si, 10] * sq[si, 10] + sq[si, 11] * sq[si, 11]
-                pair[:] = 0.0
-                sv = sums[v]
                 o = si * n_o
-                c0 = c_start[ps, si]
-                c1 = c0 + c_count[ps, si]
-                node_count += n_n * (c1 - c0)
-                for c in range(c0, c1):
-                    j = c_pair[c] - o
-                    wt, wd = wt_c[c], wd_c[c]
-                    sm0 = sv[2, c] * wd
-                    sm1 = sv[3, c] * wd
-                    sm2 = sv[4, c] * wd
-                    pair[j, 0] += sv[0, c] * wt
-                    pair[j, 1] += sv[1, c] * wt + (
-                        coef[v, 2, o + j] * sm0 + coef[v, 3, o + j] * sm1 + acc2 * sm2) \
-                        - sv[5, c] * wd
-                    pair[j, 2] += sm0
-                    pair[j, 3] += sm1
-                    pair[j, 4] += sm2
-                    pair[j, 5] += sv[6, c] * wt
-                    pair[j, 6] += sv[7, c] * wt
-                    pair[j, 7] += sv[8, c] * wt
-                # the moments over j of c1 (plain and times po_j) and of c2
-                mom[:] = 0.0
+                c = c_start[ps, si]
+                c1 = c + c_count[ps, si]
+                node_count += n_n * (c1 - c)
+                m10 = m11 = m12 = m20 = m21 = m22 = 0.0  # moments of c1 and c2 (s^0..2)
+                q0x = q0y = q0z = q1x = q1y = q1z = 0.0  # of c1 (1 - s), c1 s times po_j
                 for j in range(n_o):
-                    f_r += pair[j, 0]
-                    w_r += pair[j, 1]
-                    for k in range(3):
-                        mom[k] += pair[j, 2 + k]
-                        mom[3 + k] += pair[j, 5 + k]
-                    for a in range(3):
-                        mom[6 + a] += (pair[j, 2] - pair[j, 3]) * poc[j, a]
-                        mom[9 + a] += pair[j, 3] * poc[j, a]
+                    k2, k3 = coef[v, 2, o + j], coef[v, 3, o + j]
+                    pf = pw = pc0 = pc1 = pc2 = pd0 = pd1 = pd2 = 0.0
+                    while c < c1 and c_pair[c] == o + j:
+                        wt, wd = wt_c[c], wd_c[c]
+                        sm0 = sv[2, c] * wd
+                        sm1 = sv[3, c] * wd
+                        sm2 = sv[4, c] * wd
+                        pf += sv[0, c] * wt
+                        pw += sv[1, c] * wt + (k2 * sm0 + k3 * sm1 + acc2 * sm2) \
+                            - sv[5, c] * wd
+                        pc0 += sm0
+                        pc1 += sm1
+                        pc2 += sm2
+                        pd0 += sv[6, c] * wt
+                        pd1 += sv[7, c] * wt
+                        pd2 += sv[8, c] * wt
+                        c += 1
+                    f_r += pf
+                    w_r += pw
+                    m10 += pc0
+                    m11 += pc1
+                    m12 += pc2
+                    m20 += pd0
+                    m21 += pd1
+                    m22 += pd2
+                    d01 = pc0 - pc1
+                    q0x += d01 * poc[j, 0]
+                    q0y += d01 * poc[j, 1]
+                    q0z += d01 * poc[j, 2]
+                    q1x += pc1 * poc[j, 0]
+                    q1y += pc1 * poc[j, 1]
+                    q1z += pc1 * poc[j, 2]
                 # W0 = sum_j int (1 - s) [c1 (p - po_j) + c2' pdot], W1 the same with s,
                 # p - po_j = (p0 - po_j) + e s, pdot = v0 + dv s (c2' = c2 M_D / m_h^2)
-                a0p, a0e = mom[0] - mom[1], mom[1] - mom[2]
-                a0v, a0d = k_c2 * (mom[3] - mom[4]), k_c2 * (mom[4] - mom[5])
-                a1p, a1e, a1v, a1d = mom[1], mom[2], k_c2 * mom[4], k_c2 * mom[5]
+                a0p, a0e = m10 - m11, m11 - m12
+                a0v, a0d = k_c2 * (m20 - m21), k_c2 * (m21 - m22)
+                a1p, a1e, a1v, a1d = m11, m12, k_c2 * m21, k_c2 * m22
                 for a in range(3):
                     p0a, ea, v0a, dva = sq[si, a], sq[si, 3 + a], sq[si, 6 + a], sq[si, 9 + a]
+                    q0a = q0x if a == 0 else (q0y if a == 1 else q0z)
+                    q1a = q1x if a == 0 else (q1y if a == 1 else q1z)
                     weights[v, 0, r, seg_l, a] = a0p * p0a + a0e * ea + a0v * v0a \
-                        + a0d * dva - mom[6 + a]
+                        + a0d * dva - q0a
                     weights[v, 1, r, seg_l, a] = a1p * p0a + a1e * ea + a1v * v0a \
-                        + a1d * dva - mom[9 + a]
+                        + a1d * dva - q1a
             per_robot[v, r] = f_r
             w_per_robot[v, r] = w_r
         counts[v, 0] = node_count
