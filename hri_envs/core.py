@@ -537,7 +537,7 @@ class TransportCore:
             delta_u=np.asarray(delta_u, dtype=float), qdd_ref=qdd_ref,
             qdd_measured=qdd_measured,
             torques=np.zeros_like(qdd_ref) if report is None else report.torques,
-            saturated=0 if report is None else int(report.saturated.sum()),
+            saturated=0 if report is None else sum(report.saturated.ravel().tolist()),
             safety_field=self.field_value,
             safety_field_per_robot=self.field_per_robot,
             violation=violation,
