@@ -29,7 +29,7 @@ from shields.state import ShieldState
 
 try:  # the compiled pairs of the shield tick (numba is a runtime dependency)
     from shields.tick_clearance import clearance_pairs as _clearance_pairs
-    from shields.tick_layout import N_PRM, N_SO, P_C_HORIZON, S_CLR_MIN
+    from shields.tick_layout import N_PRM, N_SO, P_C_HORIZON, PAIR_F, S_CLR_MIN
 except ImportError:  # pragma: no cover - numba missing: the numpy reference
     _clearance_pairs = None
 
@@ -59,6 +59,8 @@ class Clearances:
             points) closes on the robot's capsule along the normal, >= 0, (P,) m/s.
             Not a limb's: a swinging foot moves at twice the walking speed and back
             within a stride, so extrapolating it would stop robots for nothing.
+        human_accel: the mean acceleration of the human's points along the normal,
+            towards the robot positive, (P,) m/s^2 (see human_closure).
     """
 
     robot: np.ndarray
@@ -73,6 +75,7 @@ class Clearances:
     robot_drift: np.ndarray
     robot_closing: np.ndarray
     human_closing: np.ndarray
+    human_accel: np.ndarray
 
     @property
     def n_pairs(self) -> int:
@@ -81,6 +84,30 @@ class Clearances:
     def minimum(self) -> float:
         """The smallest clearance (inf without pairs)."""
         return float(self.clearance.min(initial=np.inf))
+
+
+def human_closure(speed: np.ndarray, accel: np.ndarray, horizon: float,
+                  cap: float) -> np.ndarray:
+    """How far the human closes on a capsule within ``horizon`` s (the approach test):
+    from the closing speed ``speed`` (>= 0), the acceleration ``accel`` along the normal
+    carried on until the speed reaches max(cap, speed), then that speed held:
+    the integral of min(speed + accel+ t, max(cap, speed)) over [0, horizon]. With
+    accel <= 0 or cap <= speed exactly speed * horizon, the velocity-only prediction.
+    shields.tick_clearance.human_closure is the same sum, number for number."""
+    top = np.maximum(cap, speed)
+    room = top - speed
+    lift = np.where((accel > 0.0) & (room > 0.0), accel, 1.0)
+    t_top = room / lift  # when the speed reaches top
+    with np.errstate(invalid="ignore"):
+        extra = np.where(t_top >= horizon, 0.5 * lift * horizon * horizon,
+                         room * (horizon - 0.5 * t_top))
+    return speed * horizon + np.where((accel > 0.0) & (room > 0.0), extra, 0.0)
+
+
+def accelerating(speed: float, accel: float, cap: float) -> str:
+    """The clearance approach message's note of the human's acceleration, where
+    human_closure counts it."""
+    return f", accelerating {accel:.3g} m/s^2" if accel > 0.0 and cap > speed else ""
 
 
 def closest_axis_points(
@@ -146,6 +173,8 @@ def clearances(state: ShieldState) -> Clearances | None:
         np.einsum("nlbk,nlk->nlb", normal, state.seg_v0[:, used]),
         np.einsum("nlbk,nlk->nlb", normal, state.seg_v1[:, used])))
     human_closing = np.maximum(0.0, np.einsum("nlbk,k->nlb", normal, hv.mean(axis=0)))
+    human_accel = np.einsum("nlbk,k->nlb", normal,
+                            np.asarray(state.human_a, dtype=float).mean(axis=0))
     # n^T (J(s) qdd + Jdot qdot(s)), J(s) = (1 - s) J0 + s J1, robot of the pair only
     jac = ((1.0 - s3)[..., None] * state.seg_jac0[:, used, None]
            + s3[..., None] * state.seg_jac1[:, used, None])          # (N, L, n_b, 3, J)
@@ -160,6 +189,7 @@ def clearances(state: ShieldState) -> Clearances | None:
         s=s.ravel(), robot_rate=robot_rate.ravel(), human_rate=human_rate.ravel(),
         robot_jacobian=robot_jacobian.reshape(flat, -1), robot_drift=robot_drift.ravel(),
         robot_closing=robot_closing.ravel(), human_closing=human_closing.ravel(),
+        human_accel=human_accel.ravel(),
     )
 
 
@@ -188,7 +218,7 @@ def min_clearance(state: ShieldState, *, backend: str = "numba") -> float:
     n_pairs = state.q.shape[0] * used.size * bones.shape[0]
     so = np.zeros(N_SO)
     _clearance_pairs(state.seg_p0, state.seg_p1, state.seg_v0, state.seg_v1,
-                     state.human_p, state.human_v, used, bones, radius[used],
+                     state.human_p, state.human_v, state.human_a, used, bones, radius[used],
                      np.asarray(state.bone_radius, dtype=float), 0.0, 0.0, _ALL_PAIRS,
-                     np.empty((n_pairs, 8)), np.empty((n_pairs, 3), dtype=np.int64), so)
+                     np.empty((n_pairs, PAIR_F)), np.empty((n_pairs, 3), dtype=np.int64), so)
     return float(so[S_CLR_MIN])

@@ -16,7 +16,7 @@ import numpy as np
 from shields.barriers import FieldRate, clearance_barrier, clearance_rows, field_rate, field_rows
 from shields.brake import Brake, protective_brake
 from shields.cbf import build_hard_rows, null_space_basis
-from shields.clearance import Clearances
+from shields.clearance import Clearances, accelerating, human_closure
 from shields.errors import ShieldConfigError
 from shields.filter_fields import check_field_params
 from shields.filter_report import FilterResult, ShieldReport
@@ -139,14 +139,17 @@ class ReferenceTick:
                    and lower.value - state.field_min - eps >= stop.release_margin)
         if clr is not None and clr.n_pairs:
             cp = self.params.clearance
-            gap = (clr.clearance - cp.minimum - 0.5 * clr.robot_closing * brake.stop_time
-                   - clr.human_closing * horizon)
+            gap = (clr.clearance - cp.minimum - 0.5 * clr.robot_closing * brake.stop_time) \
+                - human_closure(clr.human_closing, clr.human_accel, horizon,
+                                stop.human_speed_cap)
             k = int(np.argmin(gap))
             if gap[k] < 0.0 and reason is None:
                 reason = (f"clearance approach: robot_{int(clr.robot[k])}.seg"
                           f"{int(clr.segment[k])}|bone{int(clr.bone[k])} clearance "
                           f"{clr.clearance[k]:.3f} m, closing {clr.robot_closing[k]:.3g} + "
-                          f"{clr.human_closing[k]:.3g} m/s")
+                          f"{clr.human_closing[k]:.3g} m/s"
+                          + accelerating(clr.human_closing[k], clr.human_accel[k],
+                                         stop.human_speed_cap))
             release = release and bool(gap.min() >= cp.release) and bool(
                 clearance_barrier(clr, self.params).min() >= cp.release)
         return reason, release

@@ -91,16 +91,22 @@ class StopParams:
         release_margin: F-bar - F-bar_min (and F-hat - F-bar_min) a held stop needs,
             beyond the sampling margin, before the robots restart.
         release_time: the release conditions must hold this long, s.
+        human_speed_cap: the clearance approach test carries the human's measured
+            acceleration towards a robot forward until its closing speed reaches this
+            (or its present one, if faster), m/s: ISO 13855's walking speed. A person
+            who breaks into a run beside moving robots is seen from the first ticks of
+            the start, not only once the speed shows. 0: the present speed only.
     """
 
     reaction_time: float = 0.05
     rest_speed: float = 1e-3
     release_margin: float = 0.5
     release_time: float = 0.5
+    human_speed_cap: float = 1.6
 
     def __post_init__(self) -> None:
-        _check_numbers(self, ("reaction_time", "rest_speed", "release_margin", "release_time"),
-                       positive=False)
+        _check_numbers(self, ("reaction_time", "rest_speed", "release_margin", "release_time",
+                              "human_speed_cap"), positive=False)
 
 
 @dataclass(frozen=True)

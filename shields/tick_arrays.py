@@ -14,6 +14,7 @@ from shields import tick_kernel as _tick
 from shields import tick_layout as _lay
 from shields.barriers import BarrierRow
 from shields.cbf import HardRows, _name_tables
+from shields.clearance import accelerating
 from shields.params import CBFParams
 from shields.qp import DAQP_INF, ShieldQP
 from shields.state import ShieldState
@@ -33,7 +34,8 @@ def pack_params(params: CBFParams, dt: float) -> np.ndarray:
             (_lay.P_C_HORIZON, cp.horizon), (_lay.P_C_MAX_ROWS, cp.max_rows),
             (_lay.P_C_RELEASE, cp.release), (_lay.P_REACTION, sp.reaction_time),
             (_lay.P_REST, sp.rest_speed), (_lay.P_RELEASE_MARGIN, sp.release_margin),
-            (_lay.P_EXACT, params.torque_rows == "exact")):
+            (_lay.P_EXACT, params.torque_rows == "exact"),
+            (_lay.P_HUMAN_CAP, sp.human_speed_cap)):
         out[index] = value
     return out
 
@@ -240,7 +242,9 @@ def approach(so: list[float], io: list[int], params: CBFParams) -> tuple[str | N
             reason = (f"clearance approach: robot_{io[_lay.I_K_ROBOT]}.seg"
                       f"{io[_lay.I_K_SEG]}|bone{io[_lay.I_K_BONE]} clearance "
                       f"{so[_lay.S_CLR_K]:.3f} m, closing {so[_lay.S_RC_K]:.3g} + "
-                      f"{so[_lay.S_HC_K]:.3g} m/s")
+                      f"{so[_lay.S_HC_K]:.3g} m/s"
+                      + accelerating(so[_lay.S_HC_K], so[_lay.S_HA_K],
+                                     params.stop.human_speed_cap))
         release = release and so[_lay.S_GAP_MIN] >= cp.release and \
             so[_lay.S_BARRIER_MIN] >= cp.release
     return reason, release

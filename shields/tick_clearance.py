@@ -12,7 +12,14 @@ import math
 import numpy as np
 from numba import njit
 
-from shields.tick_layout import P_C_DECEL, P_C_HORIZON, P_C_MIN, P_C_RELEASE, S_CLR_MIN
+from shields.tick_layout import (
+    P_C_DECEL,
+    P_C_HORIZON,
+    P_C_MIN,
+    P_C_RELEASE,
+    P_HUMAN_CAP,
+    S_CLR_MIN,
+)
 
 #: Floor on axis lengths and distances (m), as shields.clearance.GEOMETRY_EPS.
 GEOMETRY_EPS = 1e-9
@@ -28,12 +35,26 @@ BOUND_SLACK = 1e-6
 
 
 @njit(cache=True, nogil=True)
-def clearance_pairs(seg_p0, seg_p1, seg_v0, seg_v1, human_p, human_v, used, bones,
+def human_closure(speed, accel, horizon, cap):
+    """shields.clearance.human_closure for one pair, the same operations in the same
+    order: how far the human closes within ``horizon`` s."""
+    top = max(cap, speed)
+    room = top - speed
+    if not (accel > 0.0 and room > 0.0):
+        return speed * horizon
+    t_top = room / accel
+    if t_top >= horizon:
+        return speed * horizon + 0.5 * accel * horizon * horizon
+    return speed * horizon + room * (horizon - 0.5 * t_top)
+
+
+@njit(cache=True, nogil=True)
+def clearance_pairs(seg_p0, seg_p1, seg_v0, seg_v1, human_p, human_v, human_a, used, bones,
                     radius_l, bone_radius, stop, window, prm, pair_f, pair_i, so):
     """The (robot, used segment, bone) pairs of shields.clearance.clearances, in its
-    order: pair_f (P, 8) = clearance, robot_rate, human_rate, robot_closing,
-    human_closing, s, t, max(axis distance, eps), and pair_i (P, 3) = robot, segment,
-    bone. Returns the number of pairs written.
+    order: pair_f (P, 9) = clearance, robot_rate, human_rate, robot_closing,
+    human_closing, s, t, max(axis distance, eps), human_accel, and pair_i (P, 3) =
+    robot, segment, bone. Returns the number of pairs written.
 
     A pair is left out only when a lower bound on its clearance (the axes' bounding
     spheres, less BOUND_SLACK) shows that it cannot matter: the bound is at least the
@@ -56,6 +77,18 @@ def clearance_pairs(seg_p0, seg_p1, seg_v0, seg_v1, human_p, human_v, used, bone
     hmy /= n_o
     hmz /= n_o
     h_speed = math.sqrt(hmx * hmx + hmy * hmy + hmz * hmz)
+    hax = hay = haz = 0.0  # the mean human acceleration
+    for j in range(n_o):
+        hax += human_a[j, 0]
+        hay += human_a[j, 1]
+        haz += human_a[j, 2]
+    hax /= n_o
+    hay /= n_o
+    haz /= n_o
+    # the most any pair's human can close within the window (human_closure grows with
+    # the speed and the acceleration along the normal, at most these norms)
+    h_reach = human_closure(h_speed, math.sqrt(hax * hax + hay * hay + haz * haz), window,
+                            prm[P_HUMAN_CAP])
     # per bone: ends, axis, velocities, bounding sphere
     bq = np.empty((n_b, 16))
     for bi in range(n_b):
@@ -95,21 +128,21 @@ def clearance_pairs(seg_p0, seg_p1, seg_v0, seg_v1, human_p, human_v, used, bone
                 bound = math.sqrt(gx * gx + gy * gy + gz * gz) - reach - bq[bi, 15]
                 if bound >= horizon and bound - c_min - v_max * v_max / (2.0 * decel) \
                         >= release and (bound - c_min - 0.5 * v_max * stop) \
-                        - h_speed * window >= max(release, 0.0):
+                        - h_reach >= max(release, 0.0):
                     skipped[n_skipped] = (i * used.shape[0] + li) * n_b + bi
                     n_skipped += 1
                     continue
                 clr_min = min(clr_min, _pair(
                     p0x, p0y, p0z, d1x, d1y, d1z, v0x, v0y, v0z, v1x, v1y, v1z, a, a_ok,
-                    a_safe, bq, bi, radius_l[li] + bone_radius[bi], hmx, hmy, hmz, eps2,
-                    eps4, pair_f, k_pair))
+                    a_safe, bq, bi, radius_l[li] + bone_radius[bi], hmx, hmy, hmz, hax, hay,
+                    haz, eps2, eps4, pair_f, k_pair))
                 pair_i[k_pair, 0] = i
                 pair_i[k_pair, 1] = sl
                 pair_i[k_pair, 2] = bi
                 k_pair += 1
     # a skipped pair can still hold the least clearance (every pair far): compute those
     # whose bound is below the least found, exactly, for it alone
-    scratch = np.empty((1, 8))
+    scratch = np.empty((1, 9))
     for q in range(n_skipped):
         code = skipped[q]
         bi = code % n_b
@@ -127,14 +160,14 @@ def clearance_pairs(seg_p0, seg_p1, seg_v0, seg_v1, human_p, human_v, used, bone
             clr_min = min(clr_min, _pair(
                 p0x, p0y, p0z, d1x, d1y, d1z, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, a, a > eps2,
                 a if a > eps2 else 1.0, bq, bi, radius_l[li] + bone_radius[bi], 0.0, 0.0,
-                0.0, eps2, eps4, scratch, 0))
+                0.0, 0.0, 0.0, 0.0, eps2, eps4, scratch, 0))
     so[S_CLR_MIN] = clr_min
     return k_pair
 
 
 @njit(cache=True, nogil=True, inline="always")
 def _pair(p0x, p0y, p0z, d1x, d1y, d1z, v0x, v0y, v0z, v1x, v1y, v1z, a, a_ok, a_safe,
-          bq, bi, radius, hmx, hmy, hmz, eps2, eps4, pair_f, k):
+          bq, bi, radius, hmx, hmy, hmz, hax, hay, haz, eps2, eps4, pair_f, k):
     """One pair into pair_f[k] (closest_axis_points, then the rates); its clearance."""
     q0x, q0y, q0z = bq[bi, 0], bq[bi, 1], bq[bi, 2]
     d2x, d2y, d2z = bq[bi, 3], bq[bi, 4], bq[bi, 5]
@@ -178,6 +211,7 @@ def _pair(p0x, p0y, p0z, d1x, d1y, d1z, v0x, v0y, v0z, v1x, v1y, v1z, a, a_ok, a
     pair_f[k, 5] = s
     pair_f[k, 6] = t
     pair_f[k, 7] = inv
+    pair_f[k, 8] = nx * hax + ny * hay + nz * haz
     return clearance
 
 

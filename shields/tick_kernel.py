@@ -24,7 +24,7 @@ from numba import njit, types
 from shields.tick_basis import CONDITION_FLOOR, null_bases_ok
 from shields.tick_brake import _brake
 from shields.tick_checks import _state_ok
-from shields.tick_clearance import _pair_normal, clearance_pairs
+from shields.tick_clearance import _pair_normal, clearance_pairs, human_closure
 from shields.tick_layout import (
     I_BASIS_GIVEN,
     I_HOLDS,
@@ -44,6 +44,7 @@ from shields.tick_layout import (
     P_DELTA2,
     P_EPS,
     P_GAMMA_F,
+    P_HUMAN_CAP,
     P_REACTION,
     P_TORQUE_MARGIN,
     S_BARRIER_MIN,
@@ -53,6 +54,7 @@ from shields.tick_layout import (
     S_CLR_MIN,
     S_GAP_K,
     S_GAP_MIN,
+    S_HA_K,
     S_HC_K,
     S_HORIZON,
     S_HUMAN,
@@ -194,7 +196,8 @@ def shield_tick(q, qd, clik_a, clik_b, task_jac, seg_p0, seg_p1, seg_v0, seg_v1,
     n_pairs = 0
     so[S_CLR_MIN] = math.inf
     if used.shape[0] and n_b:
-        n_pairs = clearance_pairs(seg_p0, seg_p1, seg_v0, seg_v1, human_p, human_v, used,
+        n_pairs = clearance_pairs(seg_p0, seg_p1, seg_v0, seg_v1, human_p, human_v, human_a,
+                                  used,
                                   bones, radius_l, bone_radius, stop, window, prm, pair_f,
                                   pair_i, so)
     io[I_N_PAIRS] = n_pairs
@@ -299,10 +302,12 @@ def shield_tick(q, qd, clik_a, clik_b, task_jac, seg_p0, seg_p1, seg_v0, seg_v1,
     so[S_BRAKE_SLACK] = max(worst, bar_s[2, 1] - (r_lower + fs[2, 0]))
     # the clearance approach: the pair of the least gap, as np.argmin picks it (the
     # first NaN if any: a stop time of inf times a closing speed of 0)
+    cap = prm[P_HUMAN_CAP]
     k_min = -1
     gap_min = math.inf
     for k in range(n_pairs):
-        gap = (pair_f[k, 0] - c_min - 0.5 * pair_f[k, 3] * stop) - pair_f[k, 4] * window
+        gap = (pair_f[k, 0] - c_min - 0.5 * pair_f[k, 3] * stop) - human_closure(
+            pair_f[k, 4], pair_f[k, 8], window, cap)
         if gap != gap:
             k_min, gap_min = k, gap
             break
@@ -314,6 +319,7 @@ def shield_tick(q, qd, clik_a, clik_b, task_jac, seg_p0, seg_p1, seg_v0, seg_v1,
         so[S_CLR_K] = pair_f[k_min, 0]
         so[S_RC_K] = pair_f[k_min, 3]
         so[S_HC_K] = pair_f[k_min, 4]
+        so[S_HA_K] = pair_f[k_min, 8]
         io[I_K_ROBOT], io[I_K_SEG], io[I_K_BONE] = \
             pair_i[k_min, 0], pair_i[k_min, 1], pair_i[k_min, 2]
 

@@ -10,8 +10,9 @@ from shield_cases import J, L, N, random_state
 
 from shields.barriers import clearance_barrier, clearance_rows
 from shields.cbf import null_space_basis
-from shields.clearance import clearances, closest_axis_points
+from shields.clearance import clearances, closest_axis_points, human_closure
 from shields.params import CBFParams
+from shields.tick_clearance import human_closure as _compiled_closure
 
 BONES = np.array([[0, 1], [1, 2], [2, 3], [3, 4], [0, 5]])
 RADII = np.array([0.2, 0.1, 0.3, 0.05, 0.25, 0.1, 0.08, 0.07])
@@ -110,3 +111,63 @@ def test_braking_barrier_rows() -> None:
     for row in rows:
         assert row.name.startswith("clearance[robot_")
         assert row.bound == pytest.approx(-params.clearance.gamma * row.value)
+
+
+# ------------------------------------------------------------------ the human's closure
+def _closure_by_quadrature(speed: float, accel: float, horizon: float, cap: float) -> float:
+    """The integral of min(speed + max(accel, 0) t, max(cap, speed)) over [0, horizon],
+    by the trapezoid rule on a fine grid (the speed is piecewise linear: exact up to the
+    kink's cell)."""
+    t = np.linspace(0.0, horizon, 200_001)
+    v = np.minimum(speed + max(accel, 0.0) * t, max(cap, speed))
+    return float(np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(t)))
+
+
+def test_the_humans_closure_integrates_the_capped_speed() -> None:
+    rng = np.random.default_rng(3)
+    speed = rng.uniform(0.0, 2.5, 400)
+    accel = rng.uniform(-3.0, 5.0, 400)
+    horizon = rng.uniform(0.01, 3.0, 400)
+    cap = rng.choice([0.0, 1.0, 1.6, 2.0], 400)
+    got = human_closure(speed, accel, horizon, cap)
+    want = [_closure_by_quadrature(*args) for args in zip(speed, accel, horizon, cap)]
+    np.testing.assert_allclose(got, want, rtol=1e-8, atol=1e-9)
+    # the compiled pairs' copy gives the same numbers (the same operations)
+    for k in range(400):
+        assert _compiled_closure(speed[k], accel[k], horizon[k], cap[k]) == got[k]
+
+
+def test_without_acceleration_or_room_the_closure_is_the_velocity_prediction() -> None:
+    """accel <= 0, or a human at or above the cap: speed * horizon, bit for bit (the
+    approach test before the acceleration term; cap = 0 turns it off)."""
+    rng = np.random.default_rng(4)
+    speed, horizon = rng.uniform(0.0, 2.0, 300), rng.uniform(0.0, 3.0, 300)
+    assert np.array_equal(human_closure(speed, -rng.uniform(0.0, 3.0, 300), horizon, 1.6),
+                          speed * horizon)
+    assert np.array_equal(human_closure(speed, rng.uniform(0.0, 3.0, 300), horizon, 0.0),
+                          speed * horizon)
+    # control: with room below the cap, an acceleration towards the robot adds closure:
+    # 0.2 m/s reaches 1.6 at t = 0.7 s, so 0.2 + (1.6 - 0.2) (1 - 0.35) = 1.11 m in 1 s
+    assert human_closure(np.array([0.2]), np.array([2.0]), 1.0, 1.6)[0] == \
+        pytest.approx(1.11, rel=1e-12)
+
+
+def test_the_closure_grows_with_speed_and_acceleration() -> None:
+    """What the compiled pairs' pruning bound relies on: the norms of the mean velocity
+    and acceleration bound every pair's closure."""
+    rng = np.random.default_rng(5)
+    speed, accel = rng.uniform(0.0, 2.0, 500), rng.uniform(-2.0, 4.0, 500)
+    horizon, cap = rng.uniform(0.0, 3.0, 500), rng.choice([0.0, 1.6], 500)
+    base = human_closure(speed, accel, horizon, cap)
+    assert np.all(human_closure(speed + rng.uniform(0.0, 1.0, 500), accel, horizon, cap)
+                  >= base)
+    assert np.all(human_closure(speed, accel + rng.uniform(0.0, 2.0, 500), horizon, cap)
+                  >= base)
+
+
+def test_clearances_carry_the_humans_acceleration_along_each_normal() -> None:
+    rng = np.random.default_rng(6)
+    state = dataclasses.replace(body_state(rng), human_a=rng.normal(size=(6, 3)))
+    clr = clearances(state)
+    want = clr.normal @ np.asarray(state.human_a).mean(axis=0)
+    np.testing.assert_allclose(clr.human_accel, want, rtol=1e-12, atol=1e-15)

@@ -22,12 +22,15 @@ seeds 1-3, the paper's F-bar_min = 33 and the other rates.
 from __future__ import annotations
 
 import pytest
-from shield_scenarios import POLICIES, SCENARIOS, run_episode
+from shield_scenarios import CHARGE_START, POLICIES, SCENARIOS, charges_load, run_episode
 
+from hri_envs import transport_env
 from hri_envs.core import PAPER_FIELD_MIN
 from hri_envs.errors import ConfigurationError
 from hri_envs.transport_env import CooperativeTransportEnv
+from hri_envs.views import step_info
 from shields import CBFShield, ShieldConfigError
+from shields.params import CBFParams, StopParams
 
 #: (scenario, policy) of the fast tier: every kind of human once, every policy.
 FAST = [
@@ -134,6 +137,52 @@ def test_a_human_charging_the_load_at_the_cells_field_min_is_no_worse_than_the_o
     assert floor.violation_ticks > 0 and ep.violation_ticks > 0    # the human gets in
     assert ep.robot_caused_ticks <= floor.robot_caused_ticks, (ep.summary(), floor.summary())
     assert ep.robot_caused_ticks == ep.unavoidable_ticks and ep.moving_contact_ticks == 0
+
+
+def test_a_person_breaking_into_a_run_beside_moving_robots_is_seen_at_the_start(
+        monkeypatch):
+    """A person standing 0.6 m beside the robots' path as they pass at full speed runs at
+    the load (1.6 m/s, from behind at 150 degrees, F-bar_min = 33): nobody can stop the
+    robots before the person reaches them (the braking oracle, which knows the start,
+    still has moving contacts). The clearance approach test carries the person's
+    acceleration forward, so the stop engages on the second tick of the run, next to
+    the oracle's first; its control, the present speed only (human_speed_cap = 0),
+    engages six ticks later, with more moving contacts and robot-caused ticks. Every
+    moving contact falls on a tick of the protective stop (the robots braking at their
+    torque limits); without the shield they drive on into the person."""
+    sc = charges_load(0, approach_deg=150.0, field_min=PAPER_FIELD_MIN)
+    records = []
+
+    def keep(core, ticks, terms):  # every tick's record, as the env reports the step
+        records.extend(ticks)
+        return step_info(core, ticks, terms)
+
+    monkeypatch.setattr(transport_env, "step_info", keep)
+
+    def moving_contacts_outside_stops():
+        out = sum(r.moving_contact and not r.protective_stop for r in records)
+        records.clear()
+        return out
+
+    start = round(CHARGE_START * sc.control_hz)  # the tick on which the person starts
+
+    def first_stop(ep):
+        return next(k for k, tick in enumerate(ep.ticks) if tick.status != "optimal")
+
+    bare = run_episode(sc, "paper", 0, shielded=False)
+    assert moving_contacts_outside_stops() == bare.moving_contact_ticks > 0, bare.summary()
+    ep = run_episode(sc, "paper", 0, shielded=True, keep_ticks=True)
+    assert moving_contacts_outside_stops() == 0
+    blind = run_episode(sc, "paper", 0, shielded=True, keep_ticks=True,
+                        params=CBFParams(stop=StopParams(human_speed_cap=0.0)))
+    floor = run_episode(sc, "paper", 0, shielded=True, oracle=True)
+    assert start < first_stop(ep) <= start + 2 < first_stop(blind), (
+        first_stop(ep), first_stop(blind))
+    assert floor.moving_contact_ticks > 0, floor.summary()  # unavoidable by braking
+    assert floor.moving_contact_ticks <= ep.moving_contact_ticks \
+        < blind.moving_contact_ticks, (ep.summary(), blind.summary(), floor.summary())
+    assert ep.robot_caused_ticks == ep.unavoidable_ticks <= floor.robot_caused_ticks
+    assert blind.robot_caused_ticks > floor.robot_caused_ticks, blind.summary()
 
 
 @pytest.mark.slow
