@@ -91,7 +91,7 @@ def human_closure(speed: np.ndarray, accel: np.ndarray, horizon: float,
     """How far the human closes on a capsule within ``horizon`` s (the approach test):
     from the closing speed ``speed`` (>= 0), the acceleration ``accel`` along the normal
     carried on until the speed reaches max(cap, speed), then that speed held:
-    the integral of min(speed + accel+ t, max(cap, speed)) over [0, horizon]. With
+    the integral of min(speed + max(accel, 0) t, max(cap, speed)) over [0, horizon]. With
     accel <= 0 or cap <= speed exactly speed * horizon, the velocity-only prediction.
     shields.tick_clearance.human_closure is the same sum, number for number."""
     top = np.maximum(cap, speed)

@@ -17,7 +17,10 @@ from numba import njit
 # so: scalar results
 (S_LAM, S_BRAKE_C_DDOT, S_STOP_TIME, S_VIOLATION, S_MARGIN, S_HUMAN, S_ROBOTS,
  S_PREDICTED, S_HORIZON, S_LOWER_MARGIN, S_CLR_MIN, S_GAP_K, S_CLR_K, S_RC_K, S_HC_K,
- S_HA_K, S_GAP_MIN, S_BARRIER_MIN, S_BRAKE_SLACK, S_C_LO, S_C_HI, S_MAX_QD, N_SO) = range(23)
+ S_GAP_MIN, S_BARRIER_MIN, S_BRAKE_SLACK, S_C_LO, S_C_HI, S_MAX_QD, S_HA_K, N_SO) = range(23)
+# New names go last: a kernel that another module's cached kernel reads them through is
+# not recompiled when only this file changes (numba's cache follows a function's own
+# file), so an index that moved would be read from its old place.
 #: columns of pair_f (shields.tick_clearance.clearance_pairs)
 PAIR_F = 9
 # io: integer results
