@@ -25,7 +25,7 @@ import pytest
 from shield_scenarios import CHARGE_START, POLICIES, SCENARIOS, charges_load, run_episode
 
 from hri_envs import transport_env
-from hri_envs.core import PAPER_FIELD_MIN
+from hri_envs.core import CELL_FIELD_MIN, PAPER_FIELD_MIN
 from hri_envs.errors import ConfigurationError
 from hri_envs.transport_env import CooperativeTransportEnv
 from hri_envs.views import step_info
@@ -183,6 +183,33 @@ def test_a_person_breaking_into_a_run_beside_moving_robots_is_seen_at_the_start(
         < blind.moving_contact_ticks, (ep.summary(), blind.summary(), floor.summary())
     assert ep.robot_caused_ticks == ep.unavoidable_ticks <= floor.robot_caused_ticks
     assert blind.robot_caused_ticks > floor.robot_caused_ticks, blind.summary()
+
+
+#: (approach angle, F-bar_min) of charges from behind the robots, where a person who
+#: starts beside their path reaches them while they brake (README, Known limitations).
+CHARGES_FROM_BEHIND = [(deg, f_min) for deg in (120.0, 135.0, -135.0, 150.0, -150.0)
+                       for f_min in (PAPER_FIELD_MIN, CELL_FIELD_MIN)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("approach_deg", "field_min"), CHARGES_FROM_BEHIND)
+def test_a_charge_from_behind_is_met_by_the_stop_alone(monkeypatch, approach_deg, field_min):
+    """What holds where the battery's judgement cannot (docs/SHIELD.md, F): every
+    robot-caused tick is unavoidable (a clean stop), every moving contact falls on a
+    tick of the protective stop, and every limit holds. (The control that shows these
+    can fail: the bare run of the fast test above, which drives into the person.)"""
+    records = []
+
+    def keep(core, ticks, terms):
+        records.extend(ticks)
+        return step_info(core, ticks, terms)
+
+    monkeypatch.setattr(transport_env, "step_info", keep)
+    sc = charges_load(0, approach_deg=approach_deg, field_min=field_min)
+    ep = run_episode(sc, "paper", 0, shielded=True)
+    assert ep.robot_caused_ticks == ep.unavoidable_ticks, ep.summary()
+    assert not any(r.moving_contact and not r.protective_stop for r in records), ep.summary()
+    assert not ep.limit_breach and ep.torque_margin.min() > 0.0, ep.summary()
 
 
 @pytest.mark.slow
