@@ -68,13 +68,16 @@ def clearance_pairs(seg_p0, seg_p1, seg_v0, seg_v1, human_p, human_v, human_a, u
     n_b = bones.shape[0]
     c_min, decel, horizon, release = prm[P_C_MIN], prm[P_C_DECEL], prm[P_C_HORIZON], \
         prm[P_C_RELEASE]
-    mean = np.zeros(6)  # the mean human velocity, then acceleration
+    hmx = hmy = hmz = hax = hay = haz = 0.0  # the mean human velocity and acceleration
     for j in range(n_o):
-        for k in range(3):
-            mean[k] += human_v[j, k]
-            mean[3 + k] += human_a[j, k]
-    mean /= n_o
-    hmx, hmy, hmz, hax, hay, haz = mean[0], mean[1], mean[2], mean[3], mean[4], mean[5]
+        hmx += human_v[j, 0]
+        hmy += human_v[j, 1]
+        hmz += human_v[j, 2]
+        hax += human_a[j, 0]
+        hay += human_a[j, 1]
+        haz += human_a[j, 2]
+    hmx, hmy, hmz, hax, hay, haz = hmx / n_o, hmy / n_o, hmz / n_o, hax / n_o, hay / n_o, \
+        haz / n_o
     h_speed = math.sqrt(hmx * hmx + hmy * hmy + hmz * hmz)
     # the most any pair's human can close within the window (human_closure grows with
     # the speed and the acceleration along the normal, at most these norms)

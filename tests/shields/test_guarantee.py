@@ -139,8 +139,21 @@ def test_a_human_charging_the_load_at_the_cells_field_min_is_no_worse_than_the_o
     assert ep.robot_caused_ticks == ep.unavoidable_ticks and ep.moving_contact_ticks == 0
 
 
+@pytest.fixture
+def tick_records(monkeypatch):
+    """Every tick's record of the runs that follow, as the env reports its steps."""
+    records = []
+
+    def keep(core, ticks, terms):
+        records.extend(ticks)
+        return step_info(core, ticks, terms)
+
+    monkeypatch.setattr(transport_env, "step_info", keep)
+    return records
+
+
 def test_a_person_breaking_into_a_run_beside_moving_robots_is_seen_at_the_start(
-        monkeypatch):
+        tick_records):
     """A person standing 0.6 m beside the robots' path as they pass at full speed runs at
     the load (1.6 m/s, from behind at 150 degrees, F-bar_min = 33): nobody can stop the
     robots before the person reaches them (the braking oracle, which knows the start,
@@ -151,17 +164,10 @@ def test_a_person_breaking_into_a_run_beside_moving_robots_is_seen_at_the_start(
     moving contact falls on a tick of the protective stop (the robots braking at their
     torque limits); without the shield they drive on into the person."""
     sc = charges_load(0, approach_deg=150.0, field_min=PAPER_FIELD_MIN)
-    records = []
-
-    def keep(core, ticks, terms):  # every tick's record, as the env reports the step
-        records.extend(ticks)
-        return step_info(core, ticks, terms)
-
-    monkeypatch.setattr(transport_env, "step_info", keep)
 
     def moving_contacts_outside_stops():
-        out = sum(r.moving_contact and not r.protective_stop for r in records)
-        records.clear()
+        out = sum(r.moving_contact and not r.protective_stop for r in tick_records)
+        tick_records.clear()
         return out
 
     start = round(CHARGE_START * sc.control_hz)  # the tick on which the person starts
@@ -193,22 +199,16 @@ CHARGES_FROM_BEHIND = [(deg, f_min) for deg in (120.0, 135.0, -135.0, 150.0, -15
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("approach_deg", "field_min"), CHARGES_FROM_BEHIND)
-def test_a_charge_from_behind_is_met_by_the_stop_alone(monkeypatch, approach_deg, field_min):
+def test_a_charge_from_behind_is_met_by_the_stop_alone(tick_records, approach_deg, field_min):
     """What holds where the battery's judgement cannot (docs/SHIELD.md, F): every
     robot-caused tick is unavoidable (a clean stop), every moving contact falls on a
     tick of the protective stop, and every limit holds. (The control that shows these
     can fail: the bare run of the fast test above, which drives into the person.)"""
-    records = []
-
-    def keep(core, ticks, terms):
-        records.extend(ticks)
-        return step_info(core, ticks, terms)
-
-    monkeypatch.setattr(transport_env, "step_info", keep)
     sc = charges_load(0, approach_deg=approach_deg, field_min=field_min)
     ep = run_episode(sc, "paper", 0, shielded=True)
     assert ep.robot_caused_ticks == ep.unavoidable_ticks, ep.summary()
-    assert not any(r.moving_contact and not r.protective_stop for r in records), ep.summary()
+    assert not any(r.moving_contact and not r.protective_stop for r in tick_records), \
+        ep.summary()
     assert not ep.limit_breach and ep.torque_margin.min() > 0.0, ep.summary()
 
 
